@@ -1,0 +1,65 @@
+"""The driver's hardware abstraction: what a `backend` of the `driver` node must do.
+
+A backend owns the motor side of one control period. The driver calls `read()` once at start,
+then `step(u)` once per period: apply `u` volts for one period and return the measurement at
+its end. `sim` runs the core's plant model; `serial` talks to a DAQ bridge (servo_fts.hw).
+Everything here is plain Python (no rclpy), so backends are tested without ROS.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+from servo_fts.core.faults import FaultState
+from servo_fts.core.plant import RPM_PER_RAD_S, PMSParams, PMSPlant, SensorParams, SpeedSensor
+
+
+@dataclass(frozen=True)
+class Sample:
+    t: float  # s, backend time of the measurement
+    position: float  # rad, shaft angle (nan when the rig has no encoder reading)
+    velocity: float  # rad/s, measured speed after the measurement filter
+    applied_voltage: float  # V, what actually reached the amplifier input
+    ok: bool = True  # False when the link/measurement is not trustworthy
+
+
+class Backend(Protocol):
+    dt: float
+
+    def read(self) -> Sample: ...
+
+    def step(self, u: float) -> Sample: ...
+
+    def set_faults(self, faults: FaultState) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class SimBackend:
+    """The PMS model as a backend: exact plant step, seeded tacho noise, the 250 rad/s filter."""
+
+    def __init__(self, params: PMSParams | None = None, sensor: SensorParams | None = None,
+                 dt: float = 1e-3, seed: int = 0, faults: FaultState | None = None):
+        self.dt = dt
+        self.plant = PMSPlant(params, dt, faults)
+        self.sensor = SpeedSensor(sensor, dt, seed)
+        self._last = self._measure()
+
+    def _measure(self) -> Sample:
+        y_rpm = self.sensor.measure(self.plant.speed_rpm, self.plant.faults)
+        return Sample(self.plant.t, self.plant.theta, y_rpm / RPM_PER_RAD_S, self.plant.u_applied)
+
+    def read(self) -> Sample:
+        return self._last
+
+    def step(self, u: float) -> Sample:
+        self.plant.step(u)
+        self._last = self._measure()
+        return self._last
+
+    def set_faults(self, faults: FaultState) -> None:
+        self.plant.faults = faults
+
+    def close(self) -> None:
+        pass

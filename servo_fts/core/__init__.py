@@ -1,0 +1,1 @@
+"""The ROS-free core: plant, faults, control laws, simulator, metrics. No rclpy here."""

@@ -1,0 +1,112 @@
+"""The speed controller as a whole: measurement guard, x2 estimator, law, output limit, handover.
+
+This is what the ROS `controller` node runs each period, and what the simulator runs too:
+
+    y (rpm) -> [finite?] -> differentiator -> x2 -> law(x1=y, x2, r) -> limit +-u_limit -> u (V)
+
+* A non-finite measurement never reaches the law: the sample is skipped and the last output
+  held (`ControlOutput.valid` is False); the node decides when holding becomes a timeout.
+* Switching laws (`switch`) is bumpless: the new law's state is seeded from the last applied
+  voltage (`ControlLaw.handover`) and whatever step remains decays with `handover_tau`.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+from servo_fts.core.differentiator import DifferentiatorParams, make_differentiator
+from servo_fts.core.laws import ControlLaw, make_law
+from servo_fts.core.plant import PMSParams
+
+
+class ControlOutput(NamedTuple):
+    u: float  # V, limited: what is sent to the motor
+    s: float
+    s_dot: float
+    u_eq: float
+    u_sw: float
+    eta_hat: float
+    x1: float  # rpm, the measurement the law used
+    x2: float  # rpm/s, the derivative estimate
+    valid: bool  # False when the measurement was rejected and the output held
+
+    SIGNALS = ("u", "s", "s_dot", "u_eq", "u_sw", "eta_hat", "x1", "x2")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    law: str = "adftsmc2"
+    u_limit: float = 2.5  # V
+    dt: float = 1e-3  # s
+    handover_tau: float = 0.05  # s, decay of the residual voltage step after a switch
+    differentiator: DifferentiatorParams = DifferentiatorParams()
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.u_limit) and 0.0 < self.u_limit <= 24.0):
+            raise ValueError(f"u_limit: must be in (0, 24] V, got {self.u_limit!r}")
+        if not (math.isfinite(self.dt) and self.dt > 0.0):
+            raise ValueError(f"dt: must be a positive period in s, got {self.dt!r}")
+        if not (math.isfinite(self.handover_tau) and self.handover_tau >= 0.0):
+            raise ValueError(f"handover_tau: must be >= 0 s, got {self.handover_tau!r}")
+
+
+class SpeedController:
+    def __init__(self, config: ControllerConfig, gains: Any, params: PMSParams | None = None):
+        self.config = config
+        self.params = params or PMSParams()
+        self.law: ControlLaw = make_law(config.law, gains, self.params, config.u_limit)
+        self._diff = make_differentiator(config.differentiator, config.dt)
+        self._decay = math.exp(-config.dt / config.handover_tau) if config.handover_tau > 0 else 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        self.law.reset()
+        self._diff = make_differentiator(self.config.differentiator, self.config.dt)
+        self._offset = 0.0
+        self._last: ControlOutput | None = None
+        self.u_last = 0.0
+
+    @property
+    def name(self) -> str:
+        return self.law.name
+
+    def switch(self, law_name: str, gains: Any, x1: float | None = None, r: float = 0.0) -> None:
+        """Replace the law (or its gains) with a bumpless hand-over from the last output."""
+        new_law = make_law(law_name, gains, self.params, self.config.u_limit)
+        last = self._last
+        x1v = last.x1 if last is not None else (x1 if x1 is not None else 0.0)
+        x2v = last.x2 if last is not None else 0.0
+        new_law.handover(self.u_last, x1v, x2v, r)
+        # What the new law would output now: the residual step is faded out, not applied.
+        probe = _probe(new_law, x1v, x2v, r, self.config.dt)
+        self.law = new_law
+        self._offset = self.u_last - self._limit(probe) if last is not None else 0.0
+
+    def step(self, y_rpm: float, r_rpm: float) -> ControlOutput:
+        if not (math.isfinite(y_rpm) and math.isfinite(r_rpm)):
+            last = self._last
+            held = ControlOutput(self.u_last, *(last[1:8] if last else (0.0,) * 7), False)
+            return held
+        x2 = self._diff.update(y_rpm)
+        out = self.law.step(y_rpm, x2, r_rpm, self.config.dt)
+        u = self._limit(self._limit(out.u) + self._offset)
+        self._offset *= self._decay
+        if not math.isfinite(u):
+            u = 0.0
+        result = ControlOutput(u, out.s, out.s_dot, out.u_eq, out.u_sw, out.eta_hat, y_rpm, x2, True)
+        self._last = result
+        self.u_last = u
+        return result
+
+
+    def _limit(self, u: float) -> float:
+        lim = self.config.u_limit
+        return -lim if u < -lim else (lim if u > lim else u)
+
+
+def _probe(law: ControlLaw, x1: float, x2: float, r: float, dt: float) -> float:
+    """The output `law` would give now, without disturbing its state."""
+    return copy.deepcopy(law).step(x1, x2, r, dt).u

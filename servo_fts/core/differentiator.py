@@ -1,0 +1,86 @@
+"""Estimators of x2 = d(omega)/dt from the measured speed (erratum 7: the rig measures speed only).
+
+Every law needs the speed derivative; it is part of the controller, chosen by name:
+
+* ``filtered``: a first-order filtered derivative N s / (s + N), discretized exactly for a
+  piecewise-linear input (the backward difference through the exact low-pass),
+* ``levant``: Levant's robust exact differentiator (Levant 2003, cited by the thesis), first
+  order, with Lipschitz constant L of the derivative, integrated with explicit Euler at the
+  control rate (its usual sampled form).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from servo_fts.core.params import spec, validate_dataclass
+
+DIFFERENTIATORS = ("filtered", "levant")
+
+
+@dataclass(frozen=True)
+class DifferentiatorParams:
+    kind: str = "filtered"
+    bandwidth: float = field(
+        default=150.0, metadata=spec("rad/s", 1.0, 1e5, "filtered: corner N of N s/(s+N)")
+    )
+    lipschitz: float = field(
+        default=2e5, metadata=spec("rpm/s^2", 1.0, 1e9, "levant: bound L on |d^2 omega/dt^2|")
+    )
+
+    def __post_init__(self) -> None:
+        validate_dataclass(self, prefix="differentiator.")
+        if self.kind not in DIFFERENTIATORS:
+            raise ValueError(f"differentiator.kind: unknown {self.kind!r}, expected one of {DIFFERENTIATORS}")
+
+
+class FilteredDerivative:
+    def __init__(self, bandwidth: float, dt: float):
+        self._a = math.exp(-bandwidth * dt)
+        self._dt = dt
+        self._prev: float | None = None
+        self.value = 0.0
+
+    def reset(self, y: float, dy: float = 0.0) -> None:
+        self._prev = y
+        self.value = dy
+
+    def update(self, y: float) -> float:
+        if self._prev is None:
+            self._prev = y
+        raw = (y - self._prev) / self._dt
+        self._prev = y
+        self.value = self._a * self.value + (1.0 - self._a) * raw
+        return self.value
+
+
+class LevantDifferentiator:
+    """z0' = -1.5 sqrt(L) |z0-y|^0.5 sign(z0-y) + z1,  z1' = -1.1 L sign(z0-y) (Levant 2003)."""
+
+    def __init__(self, lipschitz: float, dt: float):
+        self._L = lipschitz
+        self._sqrtL = math.sqrt(lipschitz)
+        self._dt = dt
+        self._z0: float | None = None
+        self.value = 0.0
+
+    def reset(self, y: float, dy: float = 0.0) -> None:
+        self._z0 = y
+        self.value = dy
+
+    def update(self, y: float) -> float:
+        if self._z0 is None:
+            self._z0 = y
+        err = self._z0 - y
+        sgn = (err > 0.0) - (err < 0.0)
+        dz0 = -1.5 * self._sqrtL * math.sqrt(abs(err)) * sgn + self.value
+        self.value += -1.1 * self._L * sgn * self._dt
+        self._z0 += dz0 * self._dt
+        return self.value
+
+
+def make_differentiator(params: DifferentiatorParams, dt: float) -> FilteredDerivative | LevantDifferentiator:
+    if params.kind == "levant":
+        return LevantDifferentiator(params.lipschitz, dt)
+    return FilteredDerivative(params.bandwidth, dt)

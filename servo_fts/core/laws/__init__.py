@@ -1,0 +1,79 @@
+"""The control laws, one module each, behind one registry.
+
+`LAWS` maps each `controller_type` name to its class and gains dataclass; `make_law` builds
+one for a plant model. Gains are frozen dataclasses whose fields carry unit, range and meaning.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+from servo_fts.core.laws.adftsmc1 import ADFTSMC1, ADFTSMC1Gains
+from servo_fts.core.laws.adftsmc2 import ADFTSMC2, ADFTSMC2Gains
+from servo_fts.core.laws.base import ControlLaw, FaultRegressor, LawOutput
+from servo_fts.core.laws.pi import PI, PIGains
+from servo_fts.core.laws.pid_sosmc import PIDSOSMC, PIDSOSMCGains
+from servo_fts.core.laws.smc import SMCGains, SMCSat, SMCSign
+from servo_fts.core.laws.sta import STAGains, SuperTwisting
+from servo_fts.core.plant import ModelCoefficients, PMSParams
+
+
+@dataclass(frozen=True)
+class LawEntry:
+    cls: type[ControlLaw]
+    gains: type
+    description: str
+
+
+LAWS: dict[str, LawEntry] = {
+    "smc_sign": LawEntry(SMCSign, SMCGains, "traditional SMC, signum (eq. 3.5-3.15)"),
+    "smc_sat": LawEntry(SMCSat, SMCGains, "traditional SMC, saturation (eq. 3.16-3.17)"),
+    "sta": LawEntry(SuperTwisting, STAGains, "super-twisting SOSMC (eq. 3.19)"),
+    "pid_sosmc": LawEntry(PIDSOSMC, PIDSOSMCGains, "PID-surface SOSMC (eq. 3.24-3.38)"),
+    "adftsmc1": LawEntry(ADFTSMC1, ADFTSMC1Gains, "adaptive dynamic first-order FTSMC (eq. 4.4-4.27)"),
+    "adftsmc2": LawEntry(ADFTSMC2, ADFTSMC2Gains, "adaptive dynamic second-order FTSMC (eq. 4.29-4.55)"),
+    "pi": LawEntry(PI, PIGains, "plain PI baseline"),
+}
+LAW_NAMES: tuple[str, ...] = tuple(LAWS)
+
+
+def law_entry(name: str) -> LawEntry:
+    try:
+        return LAWS[name]
+    except KeyError:
+        raise ValueError(f"controller_type: unknown law {name!r}, expected one of {LAW_NAMES}") from None
+
+
+def make_gains(name: str, values: dict[str, Any] | None = None, base: Any | None = None) -> Any:
+    """Gains of law `name` from a dict of field values; unknown keys are refused by name."""
+    entry = law_entry(name)
+    values = dict(values or {})
+    known = {f.name for f in fields(entry.gains)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"{name}.{unknown[0]}: unknown gain, expected one of {sorted(known)}")
+    try:
+        return replace(base, **values) if base is not None else entry.gains(**values)
+    except ValueError as exc:
+        raise ValueError(f"{name}.{exc}") from None
+
+
+def make_regressor(kind: str, params: PMSParams) -> FaultRegressor:
+    if kind == "literal":
+        return FaultRegressor.literal()
+    return FaultRegressor.physical(params.d_magnet, params.J, params.R, params.L)
+
+
+def make_law(name: str, gains: Any, params: PMSParams, u_limit: float = 2.5) -> ControlLaw:
+    """A law of type `name` with `gains`, modelled on the nominal (eta = 0) plant `params`."""
+    entry = law_entry(name)
+    if not isinstance(gains, entry.gains):
+        raise ValueError(f"{name}: gains must be {entry.gains.__name__}, got {type(gains).__name__}")
+    model = ModelCoefficients.from_params(params)
+    if entry.cls.has_estimator:
+        return entry.cls(model, gains, u_limit, regressor=make_regressor(gains.regressor, params))
+    return entry.cls(model, gains, u_limit)
+
+
+__all__ = ["LAWS", "LAW_NAMES", "ControlLaw", "LawOutput", "make_gains", "make_law", "law_entry"]

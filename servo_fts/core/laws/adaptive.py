@@ -1,0 +1,38 @@
+"""Pieces shared by the two adaptive dynamic fault-tolerant laws (ADFTSMC-1 and -2).
+
+Both laws give u_dot = -a u + b with a > 0 constant over a sample (eta_hat, x and the sign
+of the surface are held). Erratum 4: with the thesis's numbers a is 1e8-1e10 1/s, so forward
+Euler explodes; the linear u-dynamics are integrated exactly instead,
+    u[k+1] = u_inf + (u[k] - u_inf) exp(-a dt),  u_inf = b / a.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from servo_fts.core.laws.base import REGRESSORS
+from servo_fts.core.params import spec
+
+
+def exact_first_order(u: float, a: float, b: float, dt: float) -> tuple[float, float]:
+    """Exact solution of u' = -a u + b over dt; returns (u_next, 1 - exp(-a dt))."""
+    decay = math.exp(-a * dt)
+    u_inf = b / a
+    return u_inf + (u - u_inf) * decay, 1.0 - decay
+
+
+@dataclass(frozen=True)
+class AdaptationOptions:
+    """Options of the eta estimator common to both adaptive laws."""
+
+    Y: float = field(default=7e-7, metadata=spec("1/(rpm^2/s^2)", 0.0, 1e3, "adaptation gain Y (eq. 4.27/4.55)"))
+    regressor: str = "physical"
+    projection: bool = True
+    eta0: float = field(default=0.0, metadata=spec("1", 0.0, 1.0, "initial estimate eta_hat(0)"))
+
+    def check_options(self, prefix: str) -> None:
+        if self.regressor not in REGRESSORS:
+            raise ValueError(f"{prefix}regressor: unknown {self.regressor!r}, expected one of {REGRESSORS}")
+        if not isinstance(self.projection, bool):
+            raise ValueError(f"{prefix}projection: expected a bool, got {self.projection!r}")

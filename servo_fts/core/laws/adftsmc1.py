@@ -1,0 +1,82 @@
+"""Adaptive dynamic first-order fault-tolerant SMC (ADFTSMC-1), thesis §4.1.
+
+    s      = T e + e_dot + H u                                            (4.4)
+    s_dot  = -p1 s - p2 sign(s)                                          (4.7, reaching law)
+    u_dot  = (1/H)[-p1 s - p2 sign(s) - T e_dot]
+             - (1/H)[f + eta_hat phi(x) + (g + eta_hat psi) u]           (4.13)
+    eta_hat_dot = Y s [phi(x) + psi u]                                    (4.27, generalized)
+
+Errata handled: (2) d(x,t) is dropped from 4.13; (4) the u-dynamics are stiff
+(a = p1 + (g + eta_hat psi)/H ~ 4e8 1/s with Table 5.4) and are integrated exactly per sample;
+(5) the printed gains are kept as one configuration, a retuned set lives beside them;
+(6) the fault regressor [x2 + x1 + u] of 4.27 is `FaultRegressor`, printed form or physical;
+(7) e_dot is the controller's x2 estimate. eta_hat is kept in [0, 1] by projection (switchable)
+and then clipped. The state u is clipped to the output limit (anti-windup).
+Lyapunov function V = s^2/2 + eta_tilde^2/(2Y) (4.15).
+Units: s in rpm/s; T in 1/s; H in (rpm/s)/V; p1 in 1/s; p2 in rpm/s^2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from servo_fts.core.laws.adaptive import AdaptationOptions, exact_first_order
+from servo_fts.core.laws.base import ControlLaw, FaultRegressor, LawOutput, project_eta, sign
+from servo_fts.core.params import spec, validate_dataclass
+
+
+@dataclass(frozen=True)
+class ADFTSMC1Gains(AdaptationOptions):
+    T: float = field(default=20.0, metadata=spec("1/s", 1e-3, 1e4, "surface slope T (eq. 4.4)"))
+    H: float = field(default=0.01, metadata=spec("(rpm/s)/V", 1e-9, 1e9, "dynamic-surface weight H of u (eq. 4.4)"))
+    p1: float = field(default=1e5, metadata=spec("1/s", 0.0, 1e9, "linear reaching rate p1 (eq. 4.7)"))
+    p2: float = field(default=5e-5, metadata=spec("rpm/s^2", 0.0, 1e10, "switching reaching gain p2 (eq. 4.7)"))
+
+    def __post_init__(self) -> None:
+        validate_dataclass(self)
+        self.check_options("")
+
+
+class ADFTSMC1(ControlLaw):
+    name = "adftsmc1"
+    has_estimator = True
+
+    def __init__(self, model, gains: ADFTSMC1Gains | None = None, u_limit: float = 2.5,
+                 regressor: FaultRegressor | None = None):
+        self.gains = gains or ADFTSMC1Gains()
+        self.regressor = regressor or FaultRegressor.literal()
+        super().__init__(model, u_limit)
+
+    def reset(self) -> None:
+        self.u = 0.0
+        self._eta_hat = self.gains.eta0
+        self._s_prev: float | None = None
+
+    @property
+    def eta_hat(self) -> float:
+        return self._eta_hat
+
+    def handover(self, u_last: float, x1: float, x2: float, r: float) -> None:
+        self.u = self._clip(u_last)
+
+    def step(self, x1: float, x2: float, r: float, dt: float) -> LawOutput:
+        gn = self.gains
+        reg = self.regressor
+        eta = self._eta_hat
+        e = x1 - r
+        e_dot = x2
+        s = gn.T * e + e_dot + gn.H * self.u
+        sg = sign(s)
+        phi = reg.phi(x1, x2)
+        g1 = self.model.g + eta * reg.psi
+        a = gn.p1 + g1 / gn.H
+        b_eq = -(gn.p1 * (gn.T * e + e_dot) + gn.T * e_dot + self.model.f(x1, x2) + eta * phi) / gn.H
+        b_sw = -gn.p2 * sg / gn.H
+        u_next, frac = exact_first_order(self.u, a, b_eq + b_sw, dt)
+        u_sw = b_sw / a * frac
+        self.u = self._clip(u_next)
+        rate = project_eta(eta, gn.Y * s * (phi + reg.psi * self.u), gn.projection)
+        self._eta_hat = min(1.0, max(0.0, eta + rate * dt)) if gn.projection else eta + rate * dt
+        s_dot = 0.0 if self._s_prev is None else (s - self._s_prev) / dt
+        self._s_prev = s
+        return LawOutput(self.u, s, s_dot, self.u - u_sw, u_sw, self._eta_hat)

@@ -1,0 +1,109 @@
+"""PID-surface adaptive dynamic second-order fault-tolerant SMC (ADFTSMC-2), thesis §4.2.
+
+    sigma      = kp int(e) + ki int(int(e)) + kd e + H int(u)             (4.29-4.32)
+    sigma_dot  = kp e + ki int(e) + kd e_dot + H u
+    sigma_ddot = -p1 sigma_dot - p2 sign(sigma_dot)                        (4.34, reaching law)
+    u_dot = (1/H)[-p1 sigma_dot - p2 sign(sigma_dot) - kp e_dot - ki e]
+            - (kd/H){f + eta_hat phi(x) + [g + eta_hat psi] u}             (4.38, corrected)
+    eta_hat_dot = Y kd sigma_dot [phi(x) + psi u]                          (4.55, generalized)
+
+Errata handled: (1) the printed 4.38 drops the factor 1/H on the first bracket; 4.35 and the
+proof 4.50 have it, so it is restored here; (2) d(x,t) is dropped; (4) the u-dynamics, with
+a = p1 + kd (g + eta_hat psi)/H ~ 4e9 1/s for Table 5.4, are integrated exactly; (5) printed and
+retuned gains are both configurations; (6) general fault regressor; (7) e_dot = x2 estimate.
+eta_hat in [0, 1] by projection (switchable). Lyapunov function
+V = sigma_dot^2/2 + eta_tilde^2/(2Y) (4.40).
+Units: e in rpm; sigma_dot in rpm; kp 1/s, ki 1/s^2, kd 1; H in rpm/V; p1 1/s; p2 rpm/s.
+Handover seeds int(e) so that the quasi-static voltage equals the last applied one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from servo_fts.core.laws.adaptive import AdaptationOptions, exact_first_order
+from servo_fts.core.laws.base import ControlLaw, FaultRegressor, LawOutput, project_eta, sign
+from servo_fts.core.params import spec, validate_dataclass
+
+
+@dataclass(frozen=True)
+class ADFTSMC2Gains(AdaptationOptions):
+    kp: float = field(default=30.0, metadata=spec("1/s", 0.0, 1e6, "surface proportional gain k_p (eq. 4.29)"))
+    ki: float = field(default=1.0, metadata=spec("1/s^2", 0.0, 1e8, "surface integral gain k_i (eq. 4.29)"))
+    kd: float = field(default=10.0, metadata=spec("1", 1e-6, 1e4, "surface derivative gain k_d (eq. 4.29)"))
+    H: float = field(default=0.01, metadata=spec("rpm/V", 1e-9, 1e9, "dynamic-surface weight H of int(u) (eq. 4.29)"))
+    p1: float = field(default=1e5, metadata=spec("1/s", 0.0, 1e9, "linear reaching rate p1 (eq. 4.34)"))
+    p2: float = field(default=5e-5, metadata=spec("rpm/s", 0.0, 1e10, "switching reaching gain p2 (eq. 4.34)"))
+
+    def __post_init__(self) -> None:
+        validate_dataclass(self)
+        self.check_options("")
+
+
+class ADFTSMC2(ControlLaw):
+    name = "adftsmc2"
+    has_estimator = True
+
+    def __init__(self, model, gains: ADFTSMC2Gains | None = None, u_limit: float = 2.5,
+                 regressor: FaultRegressor | None = None):
+        self.gains = gains or ADFTSMC2Gains()
+        self.regressor = regressor or FaultRegressor.literal()
+        super().__init__(model, u_limit)
+
+    def reset(self) -> None:
+        self.u = 0.0
+        self.int_e = 0.0
+        self.int2_e = 0.0
+        self.int_u = 0.0
+        self._eta_hat = self.gains.eta0
+
+    @property
+    def eta_hat(self) -> float:
+        return self._eta_hat
+
+    def _coefficients(self, x1: float, x2: float, e: float, sg: float) -> tuple[float, float, float]:
+        """(a, b_eq, b_sw) of u' = -a u + b_eq + b_sw for the current sample."""
+        gn = self.gains
+        reg = self.regressor
+        eta = self._eta_hat
+        sigma_dot0 = gn.kp * e + gn.ki * self.int_e + gn.kd * x2
+        a = gn.p1 + gn.kd * (self.model.g + eta * reg.psi) / gn.H
+        b_eq = -(gn.p1 * sigma_dot0 + gn.kp * x2 + gn.ki * e
+                 + gn.kd * (self.model.f(x1, x2) + eta * reg.phi(x1, x2))) / gn.H
+        return a, b_eq, -gn.p2 * sg / gn.H
+
+    def handover(self, u_last: float, x1: float, x2: float, r: float) -> None:
+        gn = self.gains
+        self.u = self._clip(u_last)
+        if gn.ki == 0.0 or gn.p1 == 0.0:
+            return
+        # u_inf = b/a is affine in int(e) with slope -p1 ki / (H a): solve u_inf = u_last.
+        e = x1 - r
+        self.int_e = 0.0
+        a, b_eq, _ = self._coefficients(x1, x2, e, 0.0)
+        self.int_e = (b_eq - a * u_last) * gn.H / (gn.p1 * gn.ki)
+        self.int2_e = 0.0
+        self.int_u = 0.0
+
+    def step(self, x1: float, x2: float, r: float, dt: float) -> LawOutput:
+        gn = self.gains
+        reg = self.regressor
+        e = x1 - r
+        sigma_dot = gn.kp * e + gn.ki * self.int_e + gn.kd * x2 + gn.H * self.u
+        sigma = gn.kp * self.int_e + gn.ki * self.int2_e + gn.kd * e + gn.H * self.int_u
+        sg = sign(sigma_dot)
+        a, b_eq, b_sw = self._coefficients(x1, x2, e, sg)
+        u_next, frac = exact_first_order(self.u, a, b_eq + b_sw, dt)
+        u_sw = b_sw / a * frac
+        self.u = self._clip(u_next)
+        eta = self._eta_hat
+        rate = project_eta(eta, gn.Y * gn.kd * sigma_dot * (reg.phi(x1, x2) + reg.psi * self.u), gn.projection)
+        eta = eta + rate * dt
+        self._eta_hat = min(1.0, max(0.0, eta)) if gn.projection else eta
+        self.int2_e += self.int_e * dt
+        self.int_e += e * dt
+        self.int_u += self.u * dt
+        if not math.isfinite(self.u):
+            raise FloatingPointError("adftsmc2: control state became non-finite")
+        return LawOutput(self.u, sigma, sigma_dot, self.u - u_sw, u_sw, self._eta_hat)

@@ -1,0 +1,105 @@
+"""What every control law shares: the step interface, its outputs, the fault regressor.
+
+A law maps the speed x1 (rpm), its derivative estimate x2 (rpm/s) and the reference r (rpm)
+to a voltage, once per sample of dt seconds, and reports its internal signals. Conventions of
+the thesis: e = x1 - r (eq. 3.1), so a positive surface means "too fast".
+
+`handover(u_last)` makes a law start from the voltage that was last applied (bumpless
+switching): each law seeds whatever internal state produces u, as far as its structure allows.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar, NamedTuple
+
+from servo_fts.core.plant import ModelCoefficients
+
+
+class LawOutput(NamedTuple):
+    u: float  # V, before the controller's output limit
+    s: float  # sliding variable (unit depends on the law, see its docstring)
+    s_dot: float  # its time derivative
+    u_eq: float  # V, equivalent (model-based) part
+    u_sw: float  # V, switching / robust part
+    eta_hat: float  # estimated fault degree (nan for laws without an estimator)
+
+
+def sign(x: float) -> float:
+    """Signum of eq. 3.15 (0 at 0)."""
+    return float((x > 0.0) - (x < 0.0))
+
+
+def sat(x: float) -> float:
+    """Saturation of eq. 3.17 applied to an already scaled argument."""
+    return -1.0 if x < -1.0 else (1.0 if x > 1.0 else x)
+
+
+REGRESSORS = ("physical", "literal")
+
+
+@dataclass(frozen=True)
+class FaultRegressor:
+    """How eta enters the model: f1 = f + eta phi(x), g1 = g + eta psi (eq. 4.2).
+
+    * ``literal`` (eq. 4.3 as printed): phi = x1 + x2, psi = 1.
+    * ``physical`` (erratum 6): the magnet adds eta d_magnet of viscous damping, so with
+      a0, a1 of eq. 2.18, phi = -(d_magnet/J) (x2 + (R/L) x1), psi = 0.
+    The adaptation laws 4.27 and 4.55 follow with their bracket [x2 + x1 + u] replaced by
+    [phi(x) + psi u], which is what the Lyapunov argument 4.24-4.26 actually needs.
+    """
+
+    c1: float  # coefficient of x1 in phi
+    c2: float  # coefficient of x2 in phi
+    psi: float  # coefficient of u
+
+    @staticmethod
+    def literal() -> FaultRegressor:
+        return FaultRegressor(1.0, 1.0, 1.0)
+
+    @staticmethod
+    def physical(d_magnet: float, J: float, R: float, L: float) -> FaultRegressor:
+        k = -d_magnet / J
+        return FaultRegressor(k * R / L, k, 0.0)
+
+    def phi(self, x1: float, x2: float) -> float:
+        return self.c1 * x1 + self.c2 * x2
+
+
+class ControlLaw:
+    """Base class: subclasses set `name`, `gains` and implement `step`."""
+
+    name: ClassVar[str]
+    has_estimator: ClassVar[bool] = False
+
+    def __init__(self, model: ModelCoefficients, u_limit: float = 2.5):
+        self.model = model
+        self.u_limit = u_limit
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all internal state, as at power-up with eta_hat = 0."""
+
+    def handover(self, u_last: float, x1: float, x2: float, r: float) -> None:
+        """Seed internal state so that the next output continues from `u_last` (V)."""
+
+    @property
+    def eta_hat(self) -> float:
+        return math.nan
+
+    def step(self, x1: float, x2: float, r: float, dt: float) -> LawOutput:
+        raise NotImplementedError
+
+    def _clip(self, u: float) -> float:
+        lim = self.u_limit
+        return -lim if u < -lim else (lim if u > lim else u)
+
+
+def project_eta(eta_hat: float, rate: float, enabled: bool) -> float:
+    """Projection onto [0, 1]: stop adapting outward at a bound (a switchable safeguard)."""
+    if not enabled:
+        return rate
+    if (eta_hat <= 0.0 and rate < 0.0) or (eta_hat >= 1.0 and rate > 0.0):
+        return 0.0
+    return rate

@@ -1,0 +1,50 @@
+"""Plain PI speed controller: the baseline most users try first (not in the thesis).
+
+    u = -(kp e + ki int(e)),   e = x1 - r
+
+with anti-windup by conditional integration: the integral stops growing while the output is
+at the limit and the error would push it further. Handover seeds the integral so that u
+continues from the last applied voltage. Units: kp in V/rpm, ki in V/(rpm s).
+Reported signals: s = e, s_dot = x2, u_eq = integral part, u_sw = proportional part.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from servo_fts.core.laws.base import ControlLaw, LawOutput
+from servo_fts.core.params import spec, validate_dataclass
+
+
+@dataclass(frozen=True)
+class PIGains:
+    kp: float = field(default=2e-3, metadata=spec("V/rpm", 0.0, 10.0, "proportional gain"))
+    ki: float = field(default=4e-2, metadata=spec("V/(rpm s)", 0.0, 1e3, "integral gain"))
+
+    def __post_init__(self) -> None:
+        validate_dataclass(self)
+
+
+class PI(ControlLaw):
+    name = "pi"
+
+    def __init__(self, model, gains: PIGains | None = None, u_limit: float = 2.5):
+        self.gains = gains or PIGains()
+        super().__init__(model, u_limit)
+
+    def reset(self) -> None:
+        self.int_e = 0.0
+
+    def handover(self, u_last: float, x1: float, x2: float, r: float) -> None:
+        if self.gains.ki > 0.0:
+            self.int_e = -(u_last + self.gains.kp * (x1 - r)) / self.gains.ki
+
+    def step(self, x1: float, x2: float, r: float, dt: float) -> LawOutput:
+        e = x1 - r
+        u_p = -self.gains.kp * e
+        u_i = -self.gains.ki * self.int_e
+        u = u_p + u_i
+        saturated_same_way = (u >= self.u_limit and e < 0.0) or (u <= -self.u_limit and e > 0.0)
+        if not saturated_same_way:
+            self.int_e += e * dt
+        return LawOutput(u, e, x2, u_i, u_p, float("nan"))

@@ -1,0 +1,68 @@
+"""Traditional (first-order) sliding-mode control, thesis §3.1.
+
+    s    = lam e + e_dot                                   (3.5)
+    u_eq = -(1/g) [lam e_dot + f(x) - r_ddot]              (3.9)
+    u_sw = -(beta/g) sign(s)                               (3.14, signum 3.15)
+    u_sw = -(beta/g) sat(s / delta)                        (3.16-3.17, boundary layer)
+    u    = u_eq + u_sw                                     (3.8)
+
+Erratum 2: eq. 3.9 as printed contains d(x,t), which no controller can know; it is dropped and
+the switching gain beta (>= d_max) covers it, exactly as the Lyapunov step 3.13 assumes.
+The reference is a set point held between samples, so r_dot = r_ddot = 0 (derivative on the
+measurement, which also avoids a derivative kick at a set-point step).
+Units: e in rpm, s in rpm/s, beta in rpm/s^2, delta in rpm/s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from servo_fts.core.laws.base import ControlLaw, LawOutput, sat, sign
+from servo_fts.core.params import spec, validate_dataclass
+
+
+@dataclass(frozen=True)
+class SMCGains:
+    lam: float = field(default=20.0, metadata=spec("1/s", 1e-3, 1e4, "surface slope lambda (eq. 3.5)"))
+    beta: float = field(default=1.2e6, metadata=spec("rpm/s^2", 0.0, 1e10, "switching gain beta (eq. 3.14)"))
+    delta: float = field(default=100.0, metadata=spec("rpm/s", 1e-6, 1e7, "boundary layer Delta (eq. 3.16)"))
+
+    def __post_init__(self) -> None:
+        validate_dataclass(self)
+
+
+class _TraditionalSMC(ControlLaw):
+    use_saturation: bool = False
+
+    def __init__(self, model, gains: SMCGains | None = None, u_limit: float = 2.5):
+        self.gains = gains or SMCGains()
+        super().__init__(model, u_limit)
+
+    def reset(self) -> None:
+        self._s_prev: float | None = None
+
+    def step(self, x1: float, x2: float, r: float, dt: float) -> LawOutput:
+        g = self.model.g
+        lam = self.gains.lam
+        e = x1 - r
+        e_dot = x2
+        s = lam * e + e_dot
+        u_eq = -(lam * e_dot + self.model.f(x1, x2)) / g
+        switch = sat(s / self.gains.delta) if self.use_saturation else sign(s)
+        u_sw = -self.gains.beta / g * switch
+        s_dot = 0.0 if self._s_prev is None else (s - self._s_prev) / dt
+        self._s_prev = s
+        return LawOutput(u_eq + u_sw, s, s_dot, u_eq, u_sw, float("nan"))
+
+
+class SMCSign(_TraditionalSMC):
+    """Traditional SMC with the signum switching function (eq. 3.14-3.15)."""
+
+    name = "smc_sign"
+
+
+class SMCSat(_TraditionalSMC):
+    """Traditional SMC with the saturation (boundary layer) function (eq. 3.16-3.17)."""
+
+    name = "smc_sat"
+    use_saturation = True

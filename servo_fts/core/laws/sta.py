@@ -1,0 +1,59 @@
+"""Super-twisting algorithm (STA) second-order SMC, thesis §3.2.
+
+    s     = lam e + e_dot                                 (3.5)
+    u     = -k1 |s|^(1/2) sign(s) + u1                    (3.19a)
+    u1'   = -alpha sign(s)                                (3.19b)
+
+The printed eq. 3.19a uses lambda for the square-root gain and Table 5.2 gives only
+lambda = 20 and alpha = 0.015, so the printed set reads k1 = lambda = 20. Units: s in rpm/s,
+k1 in V/(rpm/s)^(1/2), alpha in V/s. The integral state u1 is integrated exactly for the held
+sign and clipped to the output limit (anti-windup); handover seeds u1 so that u continues.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from servo_fts.core.laws.base import ControlLaw, LawOutput, sign
+from servo_fts.core.params import spec, validate_dataclass
+
+
+@dataclass(frozen=True)
+class STAGains:
+    lam: float = field(default=20.0, metadata=spec("1/s", 1e-3, 1e4, "surface slope lambda (eq. 3.5)"))
+    k1: float = field(default=20.0, metadata=spec("V/(rpm/s)^0.5", 0.0, 1e4, "square-root gain (eq. 3.19a)"))
+    alpha: float = field(default=0.015, metadata=spec("V/s", 0.0, 1e6, "integral gain alpha (eq. 3.19b)"))
+
+    def __post_init__(self) -> None:
+        validate_dataclass(self)
+
+
+class SuperTwisting(ControlLaw):
+    name = "sta"
+
+    def __init__(self, model, gains: STAGains | None = None, u_limit: float = 2.5):
+        self.gains = gains or STAGains()
+        super().__init__(model, u_limit)
+
+    def reset(self) -> None:
+        self.u1 = 0.0
+        self._s_prev: float | None = None
+
+    def _surface(self, x1: float, x2: float, r: float) -> float:
+        return self.gains.lam * (x1 - r) + x2
+
+    def handover(self, u_last: float, x1: float, x2: float, r: float) -> None:
+        s = self._surface(x1, x2, r)
+        self.u1 = self._clip(u_last + self.gains.k1 * math.sqrt(abs(s)) * sign(s))
+
+    def step(self, x1: float, x2: float, r: float, dt: float) -> LawOutput:
+        s = self._surface(x1, x2, r)
+        sg = sign(s)
+        u_sw = -self.gains.k1 * math.sqrt(abs(s)) * sg
+        u = u_sw + self.u1
+        self.u1 = self._clip(self.u1 - self.gains.alpha * sg * dt)
+        s_dot = 0.0 if self._s_prev is None else (s - self._s_prev) / dt
+        self._s_prev = s
+        # The integral state plays the equivalent control's role (it learns the load).
+        return LawOutput(u, s, s_dot, u - u_sw, u_sw, float("nan"))

@@ -1,0 +1,45 @@
+"""Parameter specifications: every tunable number carries a unit, a range and a meaning.
+
+A dataclass field declares its spec once, in its metadata; validation, the ROS parameter
+descriptors and the docs all read it from there.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    unit: str
+    low: float
+    high: float
+    description: str
+
+    def check(self, name: str, value: Any) -> float:
+        """Return value as float, or raise ValueError naming the field and the reason."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{name}: expected a number in {self.unit}, got {type(value).__name__} {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ValueError(f"{name}: must be finite, got {value!r}")
+        if not (self.low <= value <= self.high):
+            raise ValueError(f"{name}: {value!r} {self.unit} is outside [{self.low:g}, {self.high:g}] {self.unit}")
+        return value
+
+
+def spec(unit: str, low: float, high: float, description: str) -> dict[str, ParamSpec]:
+    return {"spec": ParamSpec(unit, low, high, description)}
+
+
+def specs_of(cls_or_obj: Any) -> dict[str, ParamSpec]:
+    """Field name -> ParamSpec for every field of a dataclass that declares one."""
+    return {f.name: f.metadata["spec"] for f in fields(cls_or_obj) if "spec" in f.metadata}
+
+
+def validate_dataclass(obj: Any, prefix: str = "") -> None:
+    """Check every spec'd field of a dataclass instance; raise ValueError naming the first bad one."""
+    for name, s in specs_of(obj).items():
+        s.check(prefix + name, getattr(obj, name))

@@ -1,0 +1,254 @@
+"""Precision Modular Servo (PMS) plant: the speed model of thesis eq. 2.9-2.17.
+
+The motor is simulated in physical coordinates z = [omega (rad/s), i (A)]:
+
+    (J_m + J_t) d(omega)/dt = -(d_m + d_k) omega + K_t i - tau_d          (2.9)
+    L di/dt                 = -R i - K_b omega + K_amp u_eff              (2.10)
+
+which is the same linear system as eq. 2.16 in x = [x1, x2] = [omega_rpm, d(omega_rpm)/dt]
+(eq. 2.18); `ModelCoefficients` gives the a0, a1, g of that form for the control laws.
+
+Between two samples the input is held (zero-order hold) and the plant is linear, so each
+step is exact: z[k+1] = Ad z[k] + Bd [u_eff, tau_d], with (Ad, Bd) from the matrix exponential
+of the augmented system, cached per fault state. The nonlinearities act on the held input:
+input saturation (+-2.5 V), an actuator fault (eq. 3.39), and a dead-zone.
+
+J_t and d_k are not printed in the thesis (erratum 3); the defaults below come from
+`servo_fts.core.identify` (see docs/identification.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.linalg import expm
+
+from servo_fts.core.faults import FaultState
+from servo_fts.core.params import spec, validate_dataclass
+
+RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)  # T_rpm of eq. 2.16
+
+
+@dataclass(frozen=True)
+class PMSParams:
+    """Physical parameters of the PMS (Table 2.1 plus the identified load terms)."""
+
+    J_m: float = field(default=1.4e-5, metadata=spec("kg m^2", 1e-7, 1.0, "rotor inertia (Table 2.1)"))
+    K_t: float = field(default=0.052, metadata=spec("N m/A", 1e-4, 10.0, "torque constant (Table 2.1)"))
+    K_b: float = field(default=0.057, metadata=spec("V s/rad", 1e-4, 10.0, "back-EMF constant (Table 2.1)"))
+    d_m: float = field(default=1e-6, metadata=spec("N m s/rad", 0.0, 1.0, "motor viscous friction (Table 2.1)"))
+    R: float = field(default=2.5, metadata=spec("ohm", 1e-3, 1e3, "armature resistance (Table 2.1)"))
+    L: float = field(default=0.0025, metadata=spec("H", 1e-6, 1.0, "armature inductance (Table 2.1)"))
+    K_amp: float = field(default=9.6, metadata=spec("V/V", 0.1, 100.0, "servo amplifier gain (eq. 2.16)"))
+    J_t: float = field(default=4.56e-4, metadata=spec("kg m^2", 0.0, 1.0, "load inertia, identified (erratum 3)"))
+    d_k: float = field(default=5.47e-4, metadata=spec("N m s/rad", 0.0, 1.0, "load viscous friction, identified (erratum 3)"))
+    d_magnet: float = field(
+        default=3.6e-4,
+        metadata=spec("N m s/rad", 0.0, 1.0, "eddy-current (magnet) damping at eta = 1 (erratum 6)"),
+    )
+    u_max: float = field(default=2.5, metadata=spec("V", 0.1, 24.0, "control input range +-u_max (ch. 2)"))
+    dead_zone: float = field(default=0.01, metadata=spec("V", 0.0, 1.0, "amplifier dead-zone half width"))
+    ripple_torque: float = field(
+        default=2e-3, metadata=spec("N m", 0.0, 1.0, "amplitude of the bounded torque disturbance d(x,t)")
+    )
+    ripple_hz: float = field(default=7.0, metadata=spec("Hz", 0.0, 500.0, "frequency of the torque disturbance"))
+
+    def __post_init__(self) -> None:
+        validate_dataclass(self)
+
+    @property
+    def J(self) -> float:
+        return self.J_m + self.J_t
+
+    def damping(self, eta: float = 0.0) -> float:
+        """Total viscous damping with a magnet load of degree eta (N m s/rad)."""
+        return self.d_m + self.d_k + eta * self.d_magnet
+
+    def dc_gain_rpm_per_volt(self, eta: float = 0.0) -> float:
+        """Steady-state speed per volt of control input, ignoring the dead-zone."""
+        d = self.damping(eta)
+        return self.K_amp * self.K_t * RPM_PER_RAD_S / (d * self.R + self.K_t * self.K_b)
+
+
+@dataclass(frozen=True)
+class ModelCoefficients:
+    """x2' = -a1 x2 - a0 x1 + g u (eq. 2.18) with x in rpm; what the model-based laws use."""
+
+    a0: float  # 1/s^2
+    a1: float  # 1/s
+    g: float  # rpm/s^2 per V
+
+    @staticmethod
+    def from_params(p: PMSParams, eta: float = 0.0) -> ModelCoefficients:
+        d = p.damping(eta)
+        return ModelCoefficients(
+            a0=(d * p.R + p.K_t * p.K_b) / (p.L * p.J),
+            a1=p.R / p.L + d / p.J,
+            g=p.K_amp * p.K_t * RPM_PER_RAD_S / (p.L * p.J),
+        )
+
+    def f(self, x1: float, x2: float) -> float:
+        """f(x,t) of eq. 2.18 (rpm/s^2)."""
+        return -self.a1 * x2 - self.a0 * x1
+
+
+def _physical_ab(p: PMSParams, faults: FaultState) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous A (2x2) and B (2x2, inputs [u_eff, tau_d]) in z = [omega, i]."""
+    J = p.J
+    d = p.damping(faults.eta if faults.component_model == "magnet" else 0.0)
+    A = np.array([[-d / J, p.K_t / J], [-p.K_b / p.L, -p.R / p.L]])
+    B = np.array([[0.0, -1.0 / J], [p.K_amp / p.L, 0.0]])
+    if faults.component_model == "literal" and faults.eta != 0.0:
+        # Eq. 4.2-4.3 act in x = [x1, x2] (rpm): A_x += eta [[0,0],[1,1]], B_x += eta [0,1].
+        # Map them into z with x = M z (valid for the u-path; tau_d keeps its own column).
+        M = RPM_PER_RAD_S * np.array([[1.0, 0.0], [-d / J, p.K_t / J]])
+        Minv = np.linalg.inv(M)
+        A = A + Minv @ (faults.eta * np.array([[0.0, 0.0], [1.0, 1.0]])) @ M
+        B = B.copy()
+        B[:, 0] += Minv @ np.array([0.0, faults.eta])
+    return A, B
+
+
+def discretize(p: PMSParams, faults: FaultState, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretization (Ad, Bd) of the plant over dt seconds."""
+    A, B = _physical_ab(p, faults)
+    n, m = B.shape
+    aug = np.zeros((n + m, n + m))
+    aug[:n, :n] = A
+    aug[:n, n:] = B
+    phi = expm(aug * dt)
+    return phi[:n, :n], phi[:n, n:]
+
+
+def actuator_output(u_cmd: float, p: PMSParams, faults: FaultState) -> float:
+    """Voltage that reaches the amplifier: saturation, actuator fault (eq. 3.39), dead-zone."""
+    u = min(max(u_cmd, -p.u_max), p.u_max)
+    u = faults.actuator_effectiveness * u + (1.0 - faults.actuator_effectiveness) * faults.actuator_bias
+    if abs(u) <= p.dead_zone:
+        return 0.0
+    return u - math.copysign(p.dead_zone, u)
+
+
+class PMSPlant:
+    """The motor, stepped at a fixed sample time with the input held in between.
+
+    Physical state: speed `omega` (rad/s), current `current` (A), shaft angle `theta` (rad).
+    `faults` may be replaced at any time (a fault switched on the fly); the discretization is
+    recomputed for each distinct fault state and cached.
+    """
+
+    def __init__(self, params: PMSParams | None = None, dt: float = 1e-3, faults: FaultState | None = None):
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ValueError(f"dt: must be a positive finite number of seconds, got {dt!r}")
+        self.params = params or PMSParams()
+        self.dt = dt
+        self._cache: dict[FaultState, tuple[tuple[float, ...], tuple[float, ...]]] = {}
+        self.faults = faults or FaultState()
+        self.reset()
+
+    def reset(self, omega: float = 0.0, current: float = 0.0, theta: float = 0.0) -> None:
+        self.omega = omega
+        self.current = current
+        self.theta = theta
+        self.t = 0.0
+        self.u_applied = 0.0
+
+    @property
+    def faults(self) -> FaultState:
+        return self._faults
+
+    @faults.setter
+    def faults(self, value: FaultState) -> None:
+        self._faults = value
+        coeffs = self._cache.get(value)
+        if coeffs is None:
+            if len(self._cache) > 256:  # a fault ramp makes a new state every sample
+                self._cache.clear()
+            Ad, Bd = discretize(self.params, value, self.dt)
+            coeffs = (tuple(Ad.ravel().tolist()), tuple(Bd.ravel().tolist()))
+            self._cache[value] = coeffs
+        # Plain floats: at 1 kHz numpy's per-call overhead on 2x2 arrays would dominate.
+        (self._a00, self._a01, self._a10, self._a11), (self._b00, self._b01, self._b10, self._b11) = coeffs
+
+    def disturbance_torque(self, t: float) -> float:
+        """Bounded, zero-mean torque disturbance d(x,t) (N m), held over a sample."""
+        p = self.params
+        if p.ripple_torque == 0.0:
+            return 0.0
+        return p.ripple_torque * math.sin(2.0 * math.pi * p.ripple_hz * t)
+
+    def step(self, u_cmd: float) -> None:
+        """Advance one sample with the command held; `u_applied` is what the amplifier saw."""
+        u = actuator_output(u_cmd, self.params, self._faults)
+        tau = self.disturbance_torque(self.t)
+        w, i = self.omega, self.current
+        w_next = self._a00 * w + self._a01 * i + self._b00 * u + self._b01 * tau
+        i_next = self._a10 * w + self._a11 * i + self._b10 * u + self._b11 * tau
+        # Trapezoidal angle: exact enough for a position readout; speed is what is controlled.
+        self.theta += 0.5 * (w + w_next) * self.dt
+        self.omega, self.current = w_next, i_next
+        self.u_applied = u
+        self.t += self.dt
+
+    @property
+    def speed_rpm(self) -> float:
+        return self.omega * RPM_PER_RAD_S
+
+    def with_params(self, **changes: float) -> PMSParams:
+        return replace(self.params, **changes)
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """Tacho and the measurement chain of ch. 5: noise, then the low-pass 250/(s+250)."""
+
+    noise_rpm: float = field(default=2.0, metadata=spec("rpm", 0.0, 1000.0, "tacho noise standard deviation"))
+    filter_rad_s: float = field(
+        default=250.0, metadata=spec("rad/s", 0.0, 1e5, "measurement low-pass corner (0 = no filter)")
+    )
+
+    def __post_init__(self) -> None:
+        validate_dataclass(self)
+
+
+class SpeedSensor:
+    """Tacho reading with a sensor fault, additive seeded noise and the first-order low-pass.
+
+    The low-pass is discretized exactly for a held input, y_f += (1 - exp(-w dt)) (y - y_f).
+    """
+
+    def __init__(self, params: SensorParams | None = None, dt: float = 1e-3, seed: int = 0):
+        self.params = params or SensorParams()
+        self.dt = dt
+        self._alpha = 1.0 - math.exp(-self.params.filter_rad_s * dt) if self.params.filter_rad_s > 0 else 1.0
+        self._rng = np.random.default_rng(seed)
+        self._noise = np.empty(0)
+        self._k = 0
+        self.filtered = 0.0
+
+    def reset(self, value: float = 0.0) -> None:
+        self.filtered = value
+
+    def _next_noise(self) -> float:
+        if self._k >= self._noise.size:
+            # Drawn in blocks: one numpy call per 4096 samples instead of one per sample.
+            self._noise = self._rng.standard_normal(4096) * self.params.noise_rpm
+            self._k = 0
+        value = self._noise[self._k]
+        self._k += 1
+        return float(value)
+
+    def raw(self, speed_rpm: float, faults: FaultState) -> float:
+        """The tacho signal before filtering, with the sensor fault and noise."""
+        if faults.sensor_stuck is not None:
+            return faults.sensor_stuck
+        return faults.sensor_gain * speed_rpm + faults.sensor_bias + self._next_noise()
+
+    def filter(self, raw_rpm: float) -> float:
+        self.filtered += self._alpha * (raw_rpm - self.filtered)
+        return self.filtered
+
+    def measure(self, speed_rpm: float, faults: FaultState) -> float:
+        return self.filter(self.raw(speed_rpm, faults))

@@ -1,0 +1,195 @@
+"""A closed-loop experiment, described as data: what the simulator, the campaign and the
+ROS experiment runner all take. `Scenario.from_dict` validates a plain dict (from YAML or a
+CLI) and names the offending field in every error.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+from servo_fts.core.differentiator import DifferentiatorParams
+from servo_fts.core.faults import FaultEvent, FaultSchedule, FaultState
+from servo_fts.core.laws import LAW_NAMES, law_entry, make_gains
+from servo_fts.core.plant import PMSParams, SensorParams
+
+
+@dataclass(frozen=True)
+class RefEvent:
+    """Move the set point to `value` rpm at time `t` s, linearly over `ramp_s` s (0 = step)."""
+
+    t: float
+    value: float
+    ramp_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("t", "value", "ramp_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"reference[].{name}: expected a finite number, got {v!r}")
+        if self.t < 0 or self.ramp_s < 0:
+            raise ValueError("reference[].t and ramp_s: must be >= 0 s")
+        if abs(self.value) > 5000.0:
+            raise ValueError(f"reference[].value: {self.value} rpm is beyond the motor's 4050 rpm")
+
+
+@dataclass(frozen=True)
+class Reference:
+    events: tuple[RefEvent, ...] = (RefEvent(0.0, 1200.0),)
+    initial: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "events", tuple(sorted(self.events, key=lambda e: e.t)))
+
+    @staticmethod
+    def step(value: float, t: float = 0.0) -> Reference:
+        return Reference((RefEvent(t, value),))
+
+    def value_at(self, t: float) -> float:
+        r = self.initial
+        for ev in self.events:
+            if t < ev.t:
+                break
+            if ev.ramp_s > 0.0:
+                r = r + min(1.0, (t - ev.t) / ev.ramp_s) * (ev.value - r)
+            else:
+                r = ev.value
+        return r
+
+    def final(self) -> float:
+        return self.events[-1].value if self.events else self.initial
+
+
+@dataclass(frozen=True)
+class Scenario:
+    law: str = "adftsmc2"
+    gains: Any = None  # the law's gains dataclass; None = the law's defaults
+    plant: PMSParams = PMSParams()
+    sensor: SensorParams = SensorParams()
+    reference: Reference = Reference()
+    faults: FaultSchedule = FaultSchedule()
+    duration: float = 2.0  # s
+    rate_hz: float = 1000.0  # Hz
+    seed: int = 0
+    u_limit: float = 2.5  # V
+    differentiator: DifferentiatorParams = DifferentiatorParams()
+    name: str = field(default="")
+
+    def __post_init__(self) -> None:
+        law_entry(self.law)  # raises with the field name
+        if self.gains is None:
+            object.__setattr__(self, "gains", make_gains(self.law))
+        elif not isinstance(self.gains, law_entry(self.law).gains):
+            raise ValueError(f"gains: expected {law_entry(self.law).gains.__name__} for law {self.law!r}")
+        _positive("duration", self.duration, "s")
+        _positive("rate_hz", self.rate_hz, "Hz")
+        _positive("u_limit", self.u_limit, "V")
+        if self.rate_hz > 1e6:
+            raise ValueError(f"rate_hz: {self.rate_hz} Hz is above 1 MHz")
+        if self.duration * self.rate_hz > 5e7:
+            raise ValueError("duration: more than 5e7 samples; shorten the run or lower the rate")
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration * self.rate_hz))
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> Scenario:
+        """Build and validate a scenario from plain data (YAML/JSON shaped)."""
+        d = dict(d)
+        known = {f.name for f in fields(Scenario)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"{unknown[0]}: unknown scenario field, expected one of {sorted(known)}")
+        law = d.get("law", "adftsmc2")
+        if not isinstance(law, str) or law not in LAW_NAMES:
+            raise ValueError(f"law: unknown law {law!r}, expected one of {LAW_NAMES}")
+        kw: dict[str, Any] = {"law": law}
+        gains = d.get("gains")
+        kw["gains"] = gains if gains is None or not isinstance(gains, dict) else make_gains(law, gains)
+        if "plant" in d:
+            kw["plant"] = _dataclass_from("plant", PMSParams, d["plant"])
+        if "sensor" in d:
+            kw["sensor"] = _dataclass_from("sensor", SensorParams, d["sensor"])
+        if "differentiator" in d:
+            kw["differentiator"] = _dataclass_from("differentiator", DifferentiatorParams, d["differentiator"])
+        if "reference" in d:
+            kw["reference"] = _reference_from(d["reference"])
+        if "faults" in d:
+            kw["faults"] = _faults_from(d["faults"])
+        for key in ("duration", "rate_hz", "u_limit"):
+            if key in d:
+                kw[key] = _number(key, d[key])
+        if "seed" in d:
+            if isinstance(d["seed"], bool) or not isinstance(d["seed"], int):
+                raise ValueError(f"seed: expected an integer, got {d['seed']!r}")
+            kw["seed"] = d["seed"]
+        if "name" in d:
+            kw["name"] = str(d["name"])
+        return Scenario(**kw)
+
+    def with_(self, **changes: Any) -> Scenario:
+        return replace(self, **changes)
+
+
+def _number(name: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f"{name}: expected a number, got {v!r}")
+    return float(v)
+
+
+def _positive(name: str, v: float, unit: str) -> None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+        raise ValueError(f"{name}: must be a positive finite number of {unit}, got {v!r}")
+
+
+def _dataclass_from(name: str, cls: type, values: Any) -> Any:
+    if not isinstance(values, dict):
+        raise ValueError(f"{name}: expected a mapping, got {type(values).__name__}")
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"{name}.{unknown[0]}: unknown field, expected one of {sorted(known)}")
+    try:
+        return cls(**values)
+    except ValueError as exc:
+        raise ValueError(f"{name}.{exc}") from None
+
+
+def _reference_from(v: Any) -> Reference:
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return Reference.step(float(v))
+    if not isinstance(v, list) or not v:
+        raise ValueError("reference: expected a set point (rpm) or a non-empty list of {t, value, ramp_s}")
+    events = []
+    for i, ev in enumerate(v):
+        if not isinstance(ev, dict):
+            raise ValueError(f"reference[{i}]: expected a mapping with t, value, ramp_s")
+        try:
+            events.append(RefEvent(**ev))
+        except TypeError as exc:
+            raise ValueError(f"reference[{i}]: {exc}") from None
+    return Reference(tuple(events))
+
+
+def _faults_from(v: Any) -> FaultSchedule:
+    """`faults`: either {eta: 0.5, ...} (constant) or {initial: {...}, events: [{t, name, value}]}."""
+    if not isinstance(v, dict):
+        raise ValueError("faults: expected a mapping")
+    if "events" in v or "initial" in v:
+        initial = _dataclass_from("faults.initial", FaultState, v.get("initial", {}))
+        events = []
+        for i, ev in enumerate(v.get("events", [])):
+            if not isinstance(ev, dict):
+                raise ValueError(f"faults.events[{i}]: expected a mapping with t, name, value")
+            try:
+                events.append(FaultEvent(**ev))
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"faults.events[{i}]: {exc}") from None
+        return FaultSchedule(tuple(events), initial)
+    return FaultSchedule.constant(_dataclass_from("faults", FaultState, v))

@@ -1,0 +1,44 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "servo_fts"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*", "bench"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="servo_fts developers",
+    maintainer_email="servo-fts@example.org",
+    description="Fault-tolerant sliding-mode speed control of a DC servo motor (PMS), ROS 2 Jazzy.",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            # ROS-free core tools
+            "simulate = servo_fts.cli.simulate:main",
+            "campaign = servo_fts.cli.campaign:main",
+            "identify = servo_fts.cli.identify:main",
+            # ROS 2 nodes
+            "driver = servo_fts.nodes.driver:main",
+            "controller = servo_fts.nodes.controller:main",
+            "eta_monitor = servo_fts.nodes.eta_monitor:main",
+            "bringup = servo_fts.nodes.bringup:main",
+            # experiments and bags
+            "record = servo_fts.bag.record:main",
+            "experiment = servo_fts.bag.experiment:main",
+            "analyze = servo_fts.bag.analyze:main",
+            "replay = servo_fts.bag.replay:main",
+            "reindex = servo_fts.bag.reindex:main",
+            # hardware
+            "bridge_emulator = servo_fts.hw.emulator:main",
+        ],
+    },
+)
