@@ -45,7 +45,7 @@ class PMSParams:
     J_t: float = field(default=4.56e-4, metadata=spec("kg m^2", 0.0, 1.0, "load inertia, identified (erratum 3)"))
     d_k: float = field(default=5.47e-4, metadata=spec("N m s/rad", 0.0, 1.0, "load viscous friction, identified (erratum 3)"))
     d_magnet: float = field(
-        default=3.6e-4,
+        default=6.0e-4,
         metadata=spec("N m s/rad", 0.0, 1.0, "eddy-current (magnet) damping at eta = 1 (erratum 6)"),
     )
     u_max: float = field(default=2.5, metadata=spec("V", 0.1, 24.0, "control input range +-u_max (ch. 2)"))

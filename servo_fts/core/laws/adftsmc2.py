@@ -15,6 +15,8 @@ eta_hat in [0, 1] by projection (switchable). Lyapunov function
 V = sigma_dot^2/2 + eta_tilde^2/(2Y) (4.40).
 Units: e in rpm; sigma_dot in rpm; kp 1/s, ki 1/s^2, kd 1; H in rpm/V; p1 1/s; p2 rpm/s.
 Handover seeds int(e) so that the quasi-static voltage equals the last applied one.
+Anti-windup: u is clipped to the output limit, and int(e) is frozen while u sits at the limit
+with the error pushing it further (conditional integration).
 """
 
 from __future__ import annotations
@@ -102,7 +104,10 @@ class ADFTSMC2(ControlLaw):
         eta = eta + rate * dt
         self._eta_hat = min(1.0, max(0.0, eta)) if gn.projection else eta
         self.int2_e += self.int_e * dt
-        self.int_e += e * dt
+        # Anti-windup: while u sits at the limit, do not integrate an error that pushes it further.
+        at_limit = (self.u >= self.u_limit and e < 0.0) or (self.u <= -self.u_limit and e > 0.0)
+        if not at_limit:
+            self.int_e += e * dt
         self.int_u += self.u * dt
         if not math.isfinite(self.u):
             raise FloatingPointError("adftsmc2: control state became non-finite")

@@ -1,0 +1,153 @@
+"""Step-response and chattering metrics, for simulated runs and recorded bags alike.
+
+All inputs are equal-length arrays sampled at times `t` (s): reference `r` and speed `y` (rpm),
+control `u` (V), and optionally the estimate `eta_hat` and the injected `eta`. The response is
+judged against the last change of the reference (`step_time`) and its final value.
+
+* rise_time: 10 % -> 90 % of the step (s).
+* settling_time: from the step until |y - r| stays within 2 % of the step for good (s).
+* overshoot_pct: peak above the set point, % of the step.
+* undershoot_pct: how far below the set point the response stays once past its first peak
+  (for a response that never reaches the set point, its steady-state deficit), % of the step.
+* sse_rpm: |mean(y) - r| over the steady-state window (the last `ss_window` s).
+* band_low / band_high: the range u stays in over that window: the thesis's chattering
+  measure ("the control signal is bounded in the range |a-b| V").
+* chattering_index: total variation of u per second over the window (V/s), which unlike the
+  band also sees fast small switching.
+* iae: integral of |r - y| over the whole run (rpm s).
+* eta_convergence_time: from the fault onset (or t=0) until |eta_hat - eta| stays <= `eta_tol`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Metrics:
+    setpoint: float
+    step_time: float
+    rise_time: float
+    settling_time: float
+    overshoot_pct: float
+    undershoot_pct: float
+    sse_rpm: float
+    sse_pct: float
+    mean_speed_ss: float
+    band_low: float
+    band_high: float
+    band_width: float
+    chattering_index: float
+    iae: float
+    eta_final: float
+    eta_convergence_time: float
+
+    UNITS = {
+        "setpoint": "rpm", "step_time": "s", "rise_time": "s", "settling_time": "s", "overshoot_pct": "%",
+        "undershoot_pct": "%", "sse_rpm": "rpm", "sse_pct": "%", "mean_speed_ss": "rpm", "band_low": "V",
+        "band_high": "V", "band_width": "V", "chattering_index": "V/s", "iae": "rpm s", "eta_final": "1",
+        "eta_convergence_time": "s",
+    }
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+def _first_true(mask: np.ndarray) -> int | None:
+    idx = np.flatnonzero(mask)
+    return int(idx[0]) if idx.size else None
+
+
+def settling_time(t: np.ndarray, y: np.ndarray, target: float, tol: float, t0: float) -> float:
+    """Time from t0 until |y - target| <= tol for the rest of the record (nan if it never does)."""
+    outside = np.abs(y - target) > tol
+    outside[t < t0] = True
+    if outside[-1]:
+        return math.nan
+    last_out = np.flatnonzero(outside)
+    if last_out.size == 0:
+        return 0.0
+    k = int(last_out[-1]) + 1
+    return float(t[k] - t0)
+
+
+def convergence_time(t: np.ndarray, est: np.ndarray, truth: np.ndarray, tol: float, t0: float) -> float:
+    """Time from t0 until |est - truth| <= tol for the rest of the record (nan if never)."""
+    return settling_time(t, est - truth, 0.0, tol, t0)
+
+
+def compute_metrics(
+    t: np.ndarray,
+    r: np.ndarray,
+    y: np.ndarray,
+    u: np.ndarray,
+    eta_hat: np.ndarray | None = None,
+    eta: np.ndarray | None = None,
+    ss_window: float = 0.5,
+    settle_band: float = 0.02,
+    eta_tol: float = 0.05,
+) -> Metrics:
+    t = np.asarray(t, float)
+    r = np.asarray(r, float)
+    y = np.asarray(y, float)
+    u = np.asarray(u, float)
+    n = t.size
+    if n < 3 or not (r.size == y.size == u.size == n):
+        raise ValueError(f"metrics: need equal-length series of at least 3 samples, got t={n} r={r.size} "
+                         f"y={y.size} u={u.size}")
+    if t[-1] - t[0] <= ss_window:
+        raise ValueError(f"metrics: the record ({t[-1] - t[0]:.3f} s) is not longer than ss_window ({ss_window} s)")
+    changes = np.flatnonzero(np.abs(np.diff(r)) > 1e-9)
+    k0 = int(changes[-1]) + 1 if changes.size else 0
+    t0 = float(t[k0])
+    target = float(r[-1])
+    start = float(r[k0 - 1]) if k0 > 0 else (float(y[0]) if changes.size else 0.0)
+    step = target - start
+    amp = abs(step) if abs(step) > 1e-9 else max(abs(target), 1.0)
+    after = slice(k0, n)
+    ta, ya = t[after], y[after]
+    direction = 1.0 if step >= 0 else -1.0
+    progress = direction * (ya - start) / amp
+    k10 = _first_true(progress >= 0.1)
+    k90 = _first_true(progress >= 0.9)
+    rise = float(ta[k90] - ta[k10]) if (k10 is not None and k90 is not None) else math.nan
+    settle = settling_time(ta, ya, target, settle_band * amp, t0)
+    over = max(0.0, float(np.max(direction * (ya - target)))) / amp * 100.0
+    ss = t >= t[-1] - ss_window
+    mean_ss = float(np.mean(y[ss]))
+    k_cross = _first_true(direction * (ya - target) >= 0.0)
+    if k_cross is None:
+        under = max(0.0, direction * (target - mean_ss)) / amp * 100.0
+    else:
+        k_peak = k_cross + int(np.argmax(direction * (ya[k_cross:] - target)))
+        under = max(0.0, float(np.max(direction * (target - ya[k_peak:])))) / amp * 100.0
+    sse = abs(mean_ss - target)
+    u_ss = u[ss]
+    span = float(t[ss][-1] - t[ss][0]) or 1.0
+    chat = float(np.sum(np.abs(np.diff(u_ss)))) / span
+    iae = float(np.trapezoid(np.abs(r - y), t))
+    eta_final = eta_conv = math.nan
+    if eta_hat is not None and np.all(np.isfinite(np.asarray(eta_hat)[ss])):
+        eh = np.asarray(eta_hat, float)
+        eta_final = float(np.mean(eh[ss]))
+        if eta is not None:
+            et = np.asarray(eta, float)
+            onset_idx = np.flatnonzero(np.abs(np.diff(et)) > 1e-12)
+            t_on = float(t[onset_idx[-1] + 1]) if onset_idx.size else float(t[0])
+            eta_conv = convergence_time(t, eh, et, eta_tol, t_on)
+    return Metrics(
+        setpoint=target, step_time=t0, rise_time=rise, settling_time=settle, overshoot_pct=over,
+        undershoot_pct=under, sse_rpm=sse, sse_pct=sse / max(abs(target), 1e-9) * 100.0, mean_speed_ss=mean_ss,
+        band_low=float(np.min(u_ss)), band_high=float(np.max(u_ss)), band_width=float(np.ptp(u_ss)),
+        chattering_index=chat, iae=iae, eta_final=eta_final, eta_convergence_time=eta_conv,
+    )
+
+
+def metrics_of(result) -> Metrics:  # noqa: ANN001 - a SimResult; kept loose to avoid an import cycle
+    """Metrics of a `SimResult`, on the measured speed as a rig would see it."""
+    has_eta = np.any(np.isfinite(result.eta_hat))
+    return compute_metrics(result.t, result.r, result.y, result.u,
+                           result.eta_hat if has_eta else None, result.eta if has_eta else None)

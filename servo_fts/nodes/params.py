@@ -1,0 +1,99 @@
+"""ROS parameters from the core's dataclass specs, and a Node that names the parameter in every refusal.
+
+Every spec'd float field of a core dataclass (see servo_fts.core.params) becomes a DOUBLE
+parameter ``<prefix><field>`` whose descriptor carries the unit and meaning in its description
+and the spec's [low, high] as a FloatingPointRange, so `ros2 param describe` shows them and
+rclpy refuses out-of-range values (and NaN/inf, which are never inside a range) before our own
+callback runs. str and bool fields become STRING and BOOL parameters.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import MISSING, fields
+from typing import Any
+
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from servo_fts.core.params import specs_of
+
+
+class NamedRefusalNode(Node):
+    """A Node whose descriptor refusals (wrong type, out of range, read-only) start with the parameter name.
+
+    rclpy's own "Wrong parameter type" reason does not say which parameter was refused; in an
+    atomic set of many parameters that is useless to the caller.
+    """
+
+    def _apply_descriptor(self, parameter, descriptor=None, check_read_only=True):  # rclpy internal hook
+        result = super()._apply_descriptor(parameter, descriptor, check_read_only)
+        if not result.successful and not result.reason.startswith(parameter.name + ":"):
+            result = SetParametersResult(successful=False, reason=f"{parameter.name}: {result.reason}")
+        return result
+
+
+def descriptor(description: str, ptype: int, low: float | None = None, high: float | None = None,
+               read_only: bool = False, additional_constraints: str = "") -> ParameterDescriptor:
+    d = ParameterDescriptor(description=description, type=ptype, read_only=read_only,
+                            additional_constraints=additional_constraints)
+    if low is not None and high is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
+    return d
+
+
+def _coerce_override(node: Node, name: str, ptype: int) -> None:
+    """An integer in a params file / `:=` override for a DOUBLE parameter becomes a double (30 -> 30.0)."""
+    ov = node._parameter_overrides.get(name)  # noqa: SLF001 - rclpy keeps overrides there
+    if ov is not None and ptype == ParameterType.PARAMETER_DOUBLE and ov.type_ == Parameter.Type.INTEGER:
+        node._parameter_overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(ov.value))
+
+
+def declare(node: Node, name: str, default: Any, desc: ParameterDescriptor) -> Any:
+    _coerce_override(node, name, desc.type)
+    return node.declare_parameter(name, default, desc).value
+
+
+def field_descriptors(cls: type, prefix: str = "", read_only: bool = False) -> dict[str, ParameterDescriptor]:
+    """Parameter name -> descriptor for the spec'd, str and bool fields of dataclass `cls`."""
+    specs = specs_of(cls)
+    out: dict[str, ParameterDescriptor] = {}
+    for f in fields(cls):
+        name = prefix + f.name
+        if f.name in specs:
+            s = specs[f.name]
+            out[name] = descriptor(f"{s.description} [{s.unit}]", ParameterType.PARAMETER_DOUBLE, s.low, s.high,
+                                   read_only, f"unit: {s.unit}; range [{s.low:g}, {s.high:g}]")
+        elif f.type in ("bool", bool):
+            out[name] = descriptor(f"{f.name} (bool)", ParameterType.PARAMETER_BOOL, read_only=read_only)
+        elif f.type in ("str", str):
+            out[name] = descriptor(f"{f.name} (string option)", ParameterType.PARAMETER_STRING, read_only=read_only)
+    return out
+
+
+def declare_dataclass(node: Node, cls: type, prefix: str, defaults: Any = None, read_only: bool = False,
+                      extra_doc: dict[str, str] | None = None) -> dict[str, Any]:
+    """Declare one parameter per field of `cls` (defaults from instance `defaults` or the class).
+
+    Returns field name -> value after overrides. Fields without spec that are neither str nor
+    bool are skipped (the caller declares them by hand).
+    """
+    values: dict[str, Any] = {}
+    for name, desc in field_descriptors(cls, prefix, read_only).items():
+        fname = name[len(prefix):]
+        if extra_doc and fname in extra_doc:
+            desc.description += "; " + extra_doc[fname]
+        if defaults is not None:
+            default = getattr(defaults, fname)
+        else:
+            f = next(f for f in fields(cls) if f.name == fname)
+            default = f.default if f.default is not MISSING else None
+        if desc.type == ParameterType.PARAMETER_DOUBLE:
+            default = float(default)
+        values[fname] = declare(node, name, default, desc)
+    return values
+
+
+def finite(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
