@@ -14,10 +14,10 @@ controller:
     pid_sosmc: {kp: 1.5, ki: 0.0012, kd: 0.02, beta: 1.2e+6}
     # u stays quasi-static (H small: s = Te + e_dot + Hu, a large H would bias e by -H u/T);
     # p1 = 250 1/s is the fastest surface rate the 1 kHz loop with its filters keeps stable;
-    # p2 gives a +-p2/g = 0.01 V switching term; Y sized so that eta_hat converges in ~0.3 s.
-    adftsmc1: {T: 20.0, H: 0.01, p1: 250.0, p2: 4.0e+4, Y: 1.0e-9, regressor: physical, projection: true}
+    # p2 gives a +-p2/g = 0.0025 V switching term (it also absorbs up to p2/|phi| ~ 0.007 of eta error); Y sized so that eta_hat converges in ~0.3 s.
+    adftsmc1: {T: 20.0, H: 0.01, p1: 250.0, p2: 1.0e+4, Y: 1.0e-9, regressor: physical, projection: true}
     # Surface kd s^2 + kp s + ki with kd = 1 and poles at -15, -105 1/s; H = 1e4 rpm/V makes u a
     # real state with time constant H/(kd g) ~ 2.5 ms, so the switching term is integrated
     # (the point of a dynamic second-order law); anti-windup in the law.
-    adftsmc2: {kp: 120.0, ki: 1600.0, kd: 1.0, H: 1.0e+4, p1: 250.0, p2: 4.0e+4, Y: 1.0e-9, regressor: physical, projection: true}
+    adftsmc2: {kp: 120.0, ki: 1600.0, kd: 1.0, H: 1.0e+4, p1: 250.0, p2: 1.0e+4, Y: 1.0e-9, regressor: physical, projection: true}
     pi: {kp: 0.002, ki: 0.04}

@@ -67,18 +67,20 @@ class SpeedController:
         self._diff = make_differentiator(self.config.differentiator, self.config.dt)
         self._offset = 0.0
         self._last: ControlOutput | None = None
+        self._last_r = 0.0
         self.u_last = 0.0
 
     @property
     def name(self) -> str:
         return self.law.name
 
-    def switch(self, law_name: str, gains: Any, x1: float | None = None, r: float = 0.0) -> None:
+    def switch(self, law_name: str, gains: Any) -> None:
         """Replace the law (or its gains) with a bumpless hand-over from the last output."""
         new_law = make_law(law_name, gains, self.params, self.config.u_limit)
         last = self._last
-        x1v = last.x1 if last is not None else (x1 if x1 is not None else 0.0)
+        x1v = last.x1 if last is not None else 0.0
         x2v = last.x2 if last is not None else 0.0
+        r = self._last_r
         new_law.handover(self.u_last, x1v, x2v, r)
         # What the new law would output now: the residual step is faded out, not applied.
         probe = _probe(new_law, x1v, x2v, r, self.config.dt)
@@ -86,6 +88,7 @@ class SpeedController:
         self._offset = self.u_last - self._limit(probe) if last is not None else 0.0
 
     def step(self, y_rpm: float, r_rpm: float) -> ControlOutput:
+        y_rpm, r_rpm = float(y_rpm), float(r_rpm)
         if not (math.isfinite(y_rpm) and math.isfinite(r_rpm)):
             last = self._last
             held = ControlOutput(self.u_last, *(last[1:8] if last else (0.0,) * 7), False)
@@ -98,6 +101,7 @@ class SpeedController:
             u = 0.0
         result = ControlOutput(u, out.s, out.s_dot, out.u_eq, out.u_sw, out.eta_hat, y_rpm, x2, True)
         self._last = result
+        self._last_r = r_rpm
         self.u_last = u
         return result
 

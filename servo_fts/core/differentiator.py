@@ -73,7 +73,7 @@ class LevantDifferentiator:
         if self._z0 is None:
             self._z0 = y
         err = self._z0 - y
-        sgn = (err > 0.0) - (err < 0.0)
+        sgn = float(err > 0.0) - float(err < 0.0)
         dz0 = -1.5 * self._sqrtL * math.sqrt(abs(err)) * sgn + self.value
         self.value += -1.1 * self._L * sgn * self._dt
         self._z0 += dz0 * self._dt

@@ -42,14 +42,16 @@ class PMSParams:
     R: float = field(default=2.5, metadata=spec("ohm", 1e-3, 1e3, "armature resistance (Table 2.1)"))
     L: float = field(default=0.0025, metadata=spec("H", 1e-6, 1.0, "armature inductance (Table 2.1)"))
     K_amp: float = field(default=9.6, metadata=spec("V/V", 0.1, 100.0, "servo amplifier gain (eq. 2.16)"))
-    J_t: float = field(default=4.56e-4, metadata=spec("kg m^2", 0.0, 1.0, "load inertia, identified (erratum 3)"))
-    d_k: float = field(default=5.47e-4, metadata=spec("N m s/rad", 0.0, 1.0, "load viscous friction, identified (erratum 3)"))
+    J_t: float = field(default=4.59e-4, metadata=spec("kg m^2", 0.0, 1.0, "load inertia, identified (erratum 3)"))
+    d_k: float = field(default=5.44e-4, metadata=spec("N m s/rad", 0.0, 1.0, "load viscous friction, identified (erratum 3)"))
     d_magnet: float = field(
-        default=6.0e-4,
+        default=6.00e-4,
         metadata=spec("N m s/rad", 0.0, 1.0, "eddy-current (magnet) damping at eta = 1 (erratum 6)"),
     )
     u_max: float = field(default=2.5, metadata=spec("V", 0.1, 24.0, "control input range +-u_max (ch. 2)"))
-    dead_zone: float = field(default=0.01, metadata=spec("V", 0.0, 1.0, "amplifier dead-zone half width"))
+    dead_zone: float = field(
+        default=0.0, metadata=spec("V", 0.0, 1.0, "amplifier dead-zone half width (identified: none resolvable)")
+    )
     ripple_torque: float = field(
         default=2e-3, metadata=spec("N m", 0.0, 1.0, "amplitude of the bounded torque disturbance d(x,t)")
     )

@@ -158,7 +158,9 @@ def _dataclass_from(name: str, cls: type, values: Any) -> Any:
     try:
         return cls(**values)
     except ValueError as exc:
-        raise ValueError(f"{name}.{exc}") from None
+        # Fault fields already carry their public name (fault.eta, ...).
+        msg = str(exc)
+        raise ValueError(msg if msg.startswith("fault.") else f"{name}.{msg}") from None
 
 
 def _reference_from(v: Any) -> Reference:
@@ -189,7 +191,10 @@ def _faults_from(v: Any) -> FaultSchedule:
                 raise ValueError(f"faults.events[{i}]: expected a mapping with t, name, value")
             try:
                 events.append(FaultEvent(**ev))
-            except (TypeError, ValueError) as exc:
+            except ValueError as exc:
+                msg = str(exc)
+                raise ValueError(msg if msg.startswith("fault.") else f"faults.events[{i}].{msg}") from None
+            except TypeError as exc:
                 raise ValueError(f"faults.events[{i}]: {exc}") from None
         return FaultSchedule(tuple(events), initial)
     return FaultSchedule.constant(_dataclass_from("faults", FaultState, v))

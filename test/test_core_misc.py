@@ -1,0 +1,152 @@
+"""Scenario validation, the controller wrapper (guard, limit, bumpless switch), metrics,
+the x2 estimators and the identification."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from servo_fts.core.controller import ControllerConfig, SpeedController
+from servo_fts.core.differentiator import DifferentiatorParams, make_differentiator
+from servo_fts.core.faults import FaultEvent, FaultSchedule, FaultState
+from servo_fts.core.gainsets import load_gain_set
+from servo_fts.core.identify import fit_steady_state, identify_from_reported
+from servo_fts.core.metrics import compute_metrics
+from servo_fts.core.plant import PMSParams, PMSPlant
+from servo_fts.core.scenario import Scenario
+from servo_fts.core.simulator import simulate
+
+RETUNED = load_gain_set("retuned")
+
+
+@pytest.mark.parametrize(("data", "field"), [
+    ({"law": "bogus"}, "law"),
+    ({"law": "smc_sign", "gains": {"beta": -1.0}}, "smc_sign.beta"),
+    ({"law": "adftsmc2", "gains": {"p1": float("nan")}}, "adftsmc2.p1"),
+    ({"law": "sta", "gains": {"alpha": float("inf")}}, "sta.alpha"),
+    ({"faults": {"eta": 1.2}}, "fault.eta"),
+    ({"faults": {"eta": -0.1}}, "fault.eta"),
+    ({"faults": {"events": [{"t": 1.0, "name": "eta", "value": 2.0}]}}, "fault.eta"),
+    ({"rate_hz": 0}, "rate_hz"),
+    ({"rate_hz": -1000.0}, "rate_hz"),
+    ({"duration": -2.0}, "duration"),
+    ({"gains": {"nonsense": 1.0}}, "adftsmc2.nonsense"),
+    ({"colour": "red"}, "colour"),
+    ({"reference": [{"t": 0.0, "value": "fast"}]}, "reference"),
+])
+def test_bad_scenario_input_is_refused_naming_the_field(data, field):
+    with pytest.raises(ValueError) as info:
+        Scenario.from_dict(data)
+    assert str(info.value).startswith(field), str(info.value)
+
+
+def test_scenario_from_dict_with_fault_at_time_t():
+    sc = Scenario.from_dict({"law": "adftsmc2", "reference": 1200.0, "duration": 2.0,
+                             "faults": {"events": [{"t": 1.0, "name": "eta", "value": 0.8}]}})
+    res = simulate(sc.with_(gains=RETUNED["adftsmc2"]))
+    assert res.eta[999] == 0.0 and res.eta[1000] == 0.8
+    assert abs(res.eta_hat[-1] - 0.8) < 0.05
+
+
+def test_fault_schedule_ramp():
+    sched = FaultSchedule((FaultEvent(1.0, "eta", 1.0, ramp_s=0.5),))
+    assert sched.state_at(0.9).eta == 0.0
+    assert sched.state_at(1.25).eta == pytest.approx(0.5)
+    assert sched.state_at(2.0).eta == 1.0
+
+
+def _controller(law="pi"):
+    return SpeedController(ControllerConfig(law=law), RETUNED[law])
+
+
+def test_nan_measurement_never_reaches_the_output():
+    c = _controller()
+    first = c.step(100.0, 1200.0)
+    for bad in (math.nan, math.inf, -math.inf):
+        out = c.step(bad, 1200.0)
+        assert not out.valid and out.u == first.u
+
+
+def test_output_never_leaves_u_limit():
+    c = SpeedController(ControllerConfig(law="smc_sign", u_limit=1.0), RETUNED["smc_sign"])
+    us = [c.step(y, 1800.0).u for y in np.linspace(-3000, 3000, 200)]
+    assert max(map(abs, us)) <= 1.0
+
+
+@pytest.mark.parametrize(("old", "new"), [("pi", "adftsmc2"), ("adftsmc2", "smc_sat"), ("pi", "sta"),
+                                          ("adftsmc1", "pid_sosmc")])
+def test_switching_is_bumpless(old, new):
+    plant = PMSPlant(dt=1e-3)
+    c = _controller(old)
+    u = 0.0
+    for _ in range(1500):
+        y = plant.speed_rpm
+        u = c.step(y, 1200.0).u
+        plant.step(u)
+    c.switch(new, RETUNED[new])
+    us = []
+    for _ in range(300):
+        out = c.step(plant.speed_rpm, 1200.0)
+        plant.step(out.u)
+        us.append(out.u)
+    jumps = np.abs(np.diff([u, *us]))
+    assert jumps[0] < 0.05, jumps[:5]  # V: the first period after the switch continues from u_last
+    assert abs(plant.speed_rpm - 1200.0) < 20.0
+
+
+def test_metrics_on_a_known_first_order_response():
+    t = np.arange(0, 2.0, 1e-3)
+    tau = 0.1
+    y = 1000.0 * (1 - np.exp(-t / tau))
+    r = np.full_like(t, 1000.0)
+    u = 1.0 + 0.05 * np.sign(np.sin(2 * np.pi * 50 * t))
+    m = compute_metrics(t, r, y, u)
+    assert m.rise_time == pytest.approx(tau * math.log(9), abs=2e-3)
+    assert m.settling_time == pytest.approx(tau * math.log(50), abs=2e-3)
+    assert m.overshoot_pct == 0.0
+    assert m.sse_rpm < 1e-3
+    assert (m.band_low, m.band_high) == pytest.approx((0.95, 1.05))
+    assert m.chattering_index == pytest.approx(0.1 * 100, rel=0.05)  # 100 switches/s of 0.1 V
+    with pytest.raises(ValueError, match="metrics"):
+        compute_metrics(t[:2], r[:2], y[:2], u[:2])
+
+
+@pytest.mark.parametrize("kind", ["filtered", "levant"])
+def test_differentiators_estimate_the_speed_derivative(kind):
+    dt = 1e-3
+    d = make_differentiator(DifferentiatorParams(kind=kind), dt)
+    t = np.arange(0, 1.0, dt)
+    y = 1000 * np.sin(2 * np.pi * 2 * t)
+    est = np.array([d.update(v) for v in y])
+    truth = 1000 * 2 * np.pi * 2 * np.cos(2 * np.pi * 2 * t)
+    late = t > 0.3
+    assert np.max(np.abs(est[late] - truth[late])) < 0.15 * np.max(np.abs(truth))
+
+
+def test_identification_reproduces_the_defaults_and_the_reported_voltages():
+    ident = identify_from_reported()
+    p = PMSParams()
+    assert ident.J_t == pytest.approx(p.J_t, rel=0.02)
+    assert ident.d_k == pytest.approx(p.d_k, rel=0.02)
+    assert ident.d_magnet == pytest.approx(p.d_magnet, rel=0.02)
+    assert ident.band_width_fit == pytest.approx(0.6, abs=0.02)
+    # 1200 rpm at ~1.09 V and 1800 rpm at ~1.63 V, as §5.1 reports
+    assert 1200 / ident.dc_gain_rpm_per_volt == pytest.approx(1.09, abs=0.02)
+
+
+def test_steady_state_fit_recovers_known_plant():
+    truth = replace(PMSParams(), d_k=8e-4, dead_zone=0.05)
+    K = truth.dc_gain_rpm_per_volt()
+    pts = [(w, 0.05 + w / K) for w in (600.0, 1200.0, 1800.0)]
+    d_k, dz, rms = fit_steady_state(pts, truth)
+    assert d_k == pytest.approx(8e-4, rel=1e-6)
+    assert dz == pytest.approx(0.05, abs=1e-9)
+    assert rms < 1e-9
+
+
+def test_faults_validate_fields():
+    with pytest.raises(ValueError, match="fault.actuator_effectiveness"):
+        FaultState(actuator_effectiveness=1.5)
+    with pytest.raises(ValueError, match="component_model"):
+        FaultState(component_model="gremlin")
