@@ -39,7 +39,7 @@ def test_each_law_tracks_a_step_on_the_nominal_plant(law, setpoint):
 @pytest.mark.parametrize("setpoint", [1200.0, 1800.0])
 @pytest.mark.parametrize("eta", [0.0, 0.5, 0.8, 1.0])
 def test_adftsmc2_reaches_setpoint_and_estimates_eta_under_every_load(setpoint, eta):
-    res, m = run("adftsmc2", setpoint, eta)
+    _, m = run("adftsmc2", setpoint, eta)
     assert m.sse_rpm < 1.0, m  # rpm
     assert m.settling_time < 0.5, m  # s
     assert abs(m.eta_final - eta) < 0.02, m

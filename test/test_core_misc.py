@@ -146,7 +146,7 @@ def test_steady_state_fit_recovers_known_plant():
 
 
 def test_faults_validate_fields():
-    with pytest.raises(ValueError, match="fault.actuator_effectiveness"):
+    with pytest.raises(ValueError, match=r"fault\.actuator_effectiveness"):
         FaultState(actuator_effectiveness=1.5)
     with pytest.raises(ValueError, match="component_model"):
         FaultState(component_model="gremlin")

@@ -28,8 +28,8 @@ def _reference_solution(p, faults, u_seq, dt, disturbance):
     for k, u_cmd in enumerate(u_seq):
         u = actuator_output(u_cmd, p, faults)
         tau = disturbance(k * dt)
-        sol = solve_ivp(lambda _t, x: A @ x + B @ np.array([u, tau]), (0, dt), z, rtol=1e-11, atol=1e-12,
-                        method="DOP853")
+        w = np.array([u, tau])
+        sol = solve_ivp(lambda _t, x, w=w: A @ x + B @ w, (0, dt), z, rtol=1e-11, atol=1e-12, method="DOP853")
         z = sol.y[:, -1]
         out.append(z[0])
     return np.array(out)
@@ -137,7 +137,7 @@ def test_bad_plant_parameters_are_refused_by_name():
         PMSParams(J_t=-1.0)
     with pytest.raises(ValueError, match="R"):
         PMSParams(R=float("nan"))
-    with pytest.raises(ValueError, match="fault.eta"):
+    with pytest.raises(ValueError, match=r"fault\.eta"):
         FaultState(eta=1.5)
     with pytest.raises(ValueError, match="dt"):
         PMSPlant(dt=0.0)

@@ -28,7 +28,7 @@ def config_dir() -> Path:
         from ament_index_python.packages import get_package_share_directory
 
         return Path(get_package_share_directory("servo_fts")) / "config"
-    except Exception:  # noqa: BLE001 - any failure means "not installed"; say where we looked
+    except Exception:
         raise FileNotFoundError(f"no config directory at {CONFIG_DIR} and servo_fts is not installed") from None
 
 

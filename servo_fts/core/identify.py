@@ -96,7 +96,9 @@ def fit_inertia(params: PMSParams, target_width: float, lo: float = 1e-5, hi: fl
     w_lo = smc_sign_band_width(replace(params, J_t=lo))
     w_hi = smc_sign_band_width(replace(params, J_t=hi))
     if not (w_lo <= target_width <= w_hi):
-        raise ValueError(f"identify: band {target_width} V is outside [{w_lo:.3f}, {w_hi:.3f}] V for J_t in [{lo}, {hi}]")
+        raise ValueError(
+            f"identify: band {target_width} V is outside [{w_lo:.3f}, {w_hi:.3f}] V for J_t in [{lo}, {hi}]"
+        )
     for _ in range(iterations):
         mid = math.sqrt(lo * hi)
         if smc_sign_band_width(replace(params, J_t=mid)) < target_width:

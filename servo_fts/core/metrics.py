@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -45,7 +46,7 @@ class Metrics:
     eta_final: float
     eta_convergence_time: float
 
-    UNITS = {
+    UNITS: ClassVar[dict[str, str]] = {
         "setpoint": "rpm", "step_time": "s", "rise_time": "s", "settling_time": "s", "overshoot_pct": "%",
         "undershoot_pct": "%", "sse_rpm": "rpm", "sse_pct": "%", "mean_speed_ss": "rpm", "band_low": "V",
         "band_high": "V", "band_width": "V", "chattering_index": "V/s", "iae": "rpm s", "eta_final": "1",
@@ -146,7 +147,7 @@ def compute_metrics(
     )
 
 
-def metrics_of(result) -> Metrics:  # noqa: ANN001 - a SimResult; kept loose to avoid an import cycle
+def metrics_of(result) -> Metrics:
     """Metrics of a `SimResult`, on the measured speed as a rig would see it."""
     has_eta = np.any(np.isfinite(result.eta_hat))
     return compute_metrics(result.t, result.r, result.y, result.u,

@@ -43,7 +43,9 @@ class PMSParams:
     L: float = field(default=0.0025, metadata=spec("H", 1e-6, 1.0, "armature inductance (Table 2.1)"))
     K_amp: float = field(default=9.6, metadata=spec("V/V", 0.1, 100.0, "servo amplifier gain (eq. 2.16)"))
     J_t: float = field(default=4.59e-4, metadata=spec("kg m^2", 0.0, 1.0, "load inertia, identified (erratum 3)"))
-    d_k: float = field(default=5.44e-4, metadata=spec("N m s/rad", 0.0, 1.0, "load viscous friction, identified (erratum 3)"))
+    d_k: float = field(
+        default=5.44e-4, metadata=spec("N m s/rad", 0.0, 1.0, "load viscous friction, identified (erratum 3)")
+    )
     d_magnet: float = field(
         default=6.00e-4,
         metadata=spec("N m s/rad", 0.0, 1.0, "eddy-current (magnet) damping at eta = 1 (erratum 6)"),

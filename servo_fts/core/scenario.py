@@ -96,7 +96,7 @@ class Scenario:
 
     @property
     def n_steps(self) -> int:
-        return int(round(self.duration * self.rate_hz))
+        return round(self.duration * self.rate_hz)
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> Scenario:

@@ -9,6 +9,7 @@ same time series. The ROS `driver` node's sim backend steps the very same `PMSPl
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -38,7 +39,7 @@ class SimResult:
     eta: np.ndarray
     x2: np.ndarray
 
-    UNITS = {
+    UNITS: ClassVar[dict[str, str]] = {
         "t": "s", "r": "rpm", "y": "rpm (measured, filtered)", "speed": "rpm (true)", "u": "V",
         "u_applied": "V", "s": "law-specific", "s_dot": "law-specific", "u_eq": "V", "u_sw": "V",
         "eta_hat": "1", "eta": "1", "x2": "rpm/s",
@@ -58,8 +59,9 @@ def simulate(sc: Scenario) -> SimResult:
     )
     out = {k: np.empty(n) for k in TRACES}
     t_a, r_a, y_a, w_a, u_a, ua_a = out["t"], out["r"], out["y"], out["speed"], out["u"], out["u_applied"]
-    s_a, sd_a, ueq_a, usw_a, eh_a, eta_a, x2_a = (out[k] for k in ("s", "s_dot", "u_eq", "u_sw", "eta_hat", "eta", "x2"))
-    change_steps = {int(round(tc / dt)) for tc in sc.faults.change_times()}
+    s_a, sd_a, ueq_a, usw_a = out["s"], out["s_dot"], out["u_eq"], out["u_sw"]
+    eh_a, eta_a, x2_a = out["eta_hat"], out["eta"], out["x2"]
+    change_steps = {round(tc / dt) for tc in sc.faults.change_times()}
     ramping = any(ev.ramp_s > 0 for ev in sc.faults.events)
     ref = sc.reference
     ref_changes = not (len(ref.events) == 1 and ref.events[0].t == 0.0 and ref.events[0].ramp_s == 0.0)

@@ -76,4 +76,4 @@ def make_law(name: str, gains: Any, params: PMSParams, u_limit: float = 2.5) -> 
     return entry.cls(model, gains, u_limit)
 
 
-__all__ = ["LAWS", "LAW_NAMES", "ControlLaw", "LawOutput", "make_gains", "make_law", "law_entry"]
+__all__ = ["LAWS", "LAW_NAMES", "ControlLaw", "LawOutput", "law_entry", "make_gains", "make_law"]
