@@ -20,7 +20,7 @@ J_t and d_k are not printed in the thesis (erratum 3); the defaults below come f
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import expm
@@ -199,9 +199,6 @@ class PMSPlant:
     @property
     def speed_rpm(self) -> float:
         return self.omega * RPM_PER_RAD_S
-
-    def with_params(self, **changes: float) -> PMSParams:
-        return replace(self.params, **changes)
 
 
 @dataclass(frozen=True)
