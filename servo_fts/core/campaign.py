@@ -26,7 +26,7 @@ from servo_fts.core.laws import LAW_NAMES
 from servo_fts.core.metrics import Metrics, metrics_of
 from servo_fts.core.scenario import Reference, Scenario
 from servo_fts.core.simulator import SimResult, simulate
-from servo_fts.core.thesis_results import CONCLUSIONS, REPORTED, Reported, reported
+from servo_fts.core.thesis_results import CONCLUSIONS, REPORTED, Reported
 
 SETPOINTS: tuple[float, ...] = (1200.0, 1800.0)
 ETAS: tuple[float, ...] = (0.0, 0.5, 0.8, 1.0)
@@ -158,8 +158,17 @@ def run_campaign(
     for gs in sorted({s.gain_set for s in specs}):
         _gains(gs)
     chunk = max(1, len(specs) // (workers * 8))
-    with _pool_context().Pool(workers) as pool:
-        return list(wrap(pool.imap(run_one, specs, chunksize=chunk), len(specs)))
+    pool = _pool_context().Pool(workers)
+    try:
+        rows = list(wrap(pool.imap(run_one, specs, chunksize=chunk), len(specs)))
+    except BaseException:
+        pool.terminate()
+        raise
+    # close + join, not the context manager's terminate(): its handler threads poll in 0.1 s
+    # steps, which alone cost ~0.3 s per campaign.
+    pool.close()
+    pool.join()
+    return rows
 
 
 def index(rows: Iterable[dict[str, Any]]) -> dict[tuple[str, str, float, float], dict[str, Any]]:
@@ -233,8 +242,8 @@ def _our_sse(row: dict[str, Any], rep: Reported) -> str:
 def comparison_table(rows: Sequence[dict[str, Any]], gain_set: str) -> str:
     """Markdown: each reported row of the thesis beside our run of the same experiment."""
     lines = [
-        f"| § | set point | η | law | band (V) thesis | band (V) ours | settling (s) thesis | settling (s) ours "
-        f"| SSE (rpm) thesis | SSE (rpm) ours | overshoot (%) thesis | overshoot (%) ours | run |",
+        "| § | set point | η | law | band (V) thesis | band (V) ours | settling (s) thesis | settling (s) ours "
+        "| SSE (rpm) thesis | SSE (rpm) ours | overshoot (%) thesis | overshoot (%) ours | run |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for c in comparison_rows(rows, gain_set):
@@ -296,7 +305,7 @@ def _mean(values: Iterable[float]) -> float:
     return float(np.mean(vals)) if vals else math.nan
 
 
-def _pairs(idx, gain_set, law_a, law_b, setpoints, etas, field):  # noqa: ANN001, ANN202
+def _pairs(idx, gain_set, law_a, law_b, setpoints, etas):
     out = []
     for sp in setpoints:
         for eta in etas:
@@ -306,7 +315,7 @@ def _pairs(idx, gain_set, law_a, law_b, setpoints, etas, field):  # noqa: ANN001
     return out
 
 
-def _ratio_verdict(key: str, claim: str, claimed: float, pairs, what: str) -> Verdict:  # noqa: ANN001
+def _ratio_verdict(key: str, claim: str, claimed: float, pairs, what: str) -> Verdict:
     ok = [(a, b) for a, b in pairs if not (a["diverged"] or b["diverged"])]
     ratios = [a["band_width"] / b["band_width"] for a, b in ok if b["band_width"] > 0]
     value = _mean(ratios)
@@ -335,9 +344,9 @@ def conclusions(rows: Sequence[dict[str, Any]], gain_set: str,
     claims = dict(CONCLUSIONS)
     out = [
         _ratio_verdict("chatter_vs_adftsmc1", claims["chatter_vs_adftsmc1"], 8.0,
-                       _pairs(idx, gain_set, "adftsmc1", "adftsmc2", sps, ets, "band_width"), "ADFT-1 / ADFT-2"),
+                       _pairs(idx, gain_set, "adftsmc1", "adftsmc2", sps, ets), "ADFT-1 / ADFT-2"),
         _ratio_verdict("chatter_vs_smc", claims["chatter_vs_smc"], 23.0,
-                       _pairs(idx, gain_set, "smc_sign", "adftsmc2", sps, ets, "band_width"), "SMC-sign / ADFT-2"),
+                       _pairs(idx, gain_set, "smc_sign", "adftsmc2", sps, ets), "SMC-sign / ADFT-2"),
     ]
     # Traditional SMC under load: SSE in % of the set point, averaged.
     smc = [idx[(gain_set, "smc_sign", sp, e)] for sp in sps for e in ets if (gain_set, "smc_sign", sp, e) in idx]
@@ -355,10 +364,11 @@ def conclusions(rows: Sequence[dict[str, Any]], gain_set: str,
         elif 6.0 <= value <= 24.0:
             verdict, why = "reproduced", f"mean {value:.1f} % ({per})"
         else:
-            verdict, why = "reproduced in direction only", f"it never reaches the set point, but mean {value:.1f} % ({per})"
+            verdict = "reproduced in direction only"
+            why = f"it never reaches the set point, but mean {value:.1f} % ({per})"
         out.append(Verdict(key, claim, value, 12.0, verdict, why))
     # ADFTSMC-2 vs ADFTSMC-1 settling time.
-    pairs = _pairs(idx, gain_set, "adftsmc1", "adftsmc2", sps, ets, "settling_time")
+    pairs = _pairs(idx, gain_set, "adftsmc1", "adftsmc2", sps, ets)
     diffs = [a["settling_time"] - b["settling_time"] for a, b in pairs]
     value = _mean(diffs)
     key, claim = "adftsmc2_faster", claims["adftsmc2_faster"]
@@ -424,3 +434,25 @@ def figure_sets(specs: Sequence[RunSpec]) -> list[tuple[str, str, list[RunSpec]]
                 if len(runs) == 2:
                     out.append((f"{gs}_pair_{a}_vs_{b}_{sp:g}rpm", f"{gs} gains: {a} vs {b}, {sp:g} rpm, η = 0", runs))
     return out
+
+
+# ---------------------------------------------------------------- model predictions used in the report
+
+def smc_sign_ceiling_rpm(params: Any, beta: float, eta: float) -> float:
+    """The highest steady speed the traditional SMC can hold under a magnet load eta (rpm).
+
+    At rest (x2 = 0) the law outputs u = a0 x1 / g + (beta / g) sign(-s): its model-based part is
+    the nominal (eta = 0) voltage for the *measured* speed, plus at most beta/g. The loaded plant
+    turns u into x1 = K_eta (u - dead_zone). Both lines meet at
+        x1* = K_eta (beta/g - dead_zone) / (1 - K_eta / K_0),
+    which does not depend on the set point: above x1* the switching gain cannot cover the load
+    and the speed stays at x1*, whatever the set point (inf for eta = 0).
+    """
+    from servo_fts.core.plant import ModelCoefficients
+
+    m = ModelCoefficients.from_params(params)
+    k0 = m.g / m.a0
+    k_eta = params.dc_gain_rpm_per_volt(eta)
+    if k_eta >= k0:
+        return math.inf
+    return k_eta * (beta / m.g - params.dead_zone) / (1.0 - k_eta / k0)

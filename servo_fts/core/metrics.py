@@ -10,6 +10,8 @@ judged against the last change of the reference (`step_time`) and its final valu
 * undershoot_pct: how far below the set point the response stays once past its first peak
   (for a response that never reaches the set point, its steady-state deficit), % of the step.
 * sse_rpm: |mean(y) - r| over the steady-state window (the last `ss_window` s).
+* speed_ss_low / speed_ss_high: the range y stays in over that window (the thesis's
+  "deviates ~50 rpm from the desired speed").
 * band_low / band_high: the range u stays in over that window: the thesis's chattering
   measure ("the control signal is bounded in the range |a-b| V").
 * chattering_index: total variation of u per second over the window (V/s), which unlike the
@@ -38,6 +40,8 @@ class Metrics:
     sse_rpm: float
     sse_pct: float
     mean_speed_ss: float
+    speed_ss_low: float
+    speed_ss_high: float
     band_low: float
     band_high: float
     band_width: float
@@ -48,7 +52,8 @@ class Metrics:
 
     UNITS: ClassVar[dict[str, str]] = {
         "setpoint": "rpm", "step_time": "s", "rise_time": "s", "settling_time": "s", "overshoot_pct": "%",
-        "undershoot_pct": "%", "sse_rpm": "rpm", "sse_pct": "%", "mean_speed_ss": "rpm", "band_low": "V",
+        "undershoot_pct": "%", "sse_rpm": "rpm", "sse_pct": "%", "mean_speed_ss": "rpm", "speed_ss_low": "rpm",
+        "speed_ss_high": "rpm", "band_low": "V",
         "band_high": "V", "band_width": "V", "chattering_index": "V/s", "iae": "rpm s", "eta_final": "1",
         "eta_convergence_time": "s",
     }
@@ -142,6 +147,7 @@ def compute_metrics(
     return Metrics(
         setpoint=target, step_time=t0, rise_time=rise, settling_time=settle, overshoot_pct=over,
         undershoot_pct=under, sse_rpm=sse, sse_pct=sse / max(abs(target), 1e-9) * 100.0, mean_speed_ss=mean_ss,
+        speed_ss_low=float(np.min(y[ss])), speed_ss_high=float(np.max(y[ss])),
         band_low=float(np.min(u_ss)), band_high=float(np.max(u_ss)), band_width=float(np.ptp(u_ss)),
         chattering_index=chat, iae=iae, eta_final=eta_final, eta_convergence_time=eta_conv,
     )

@@ -26,7 +26,8 @@ class ParamSpec:
         if not math.isfinite(value):
             raise ValueError(f"{name}: must be finite, got {value!r}")
         if not (self.low <= value <= self.high):
-            raise ValueError(f"{name}: {value!r} {self.unit} is outside [{self.low:g}, {self.high:g}] {self.unit}")
+            unit = "" if self.unit == "1" else f" {self.unit}"
+            raise ValueError(f"{name}: {value!r}{unit} is outside [{self.low:g}, {self.high:g}]{unit}")
         return value
 
 

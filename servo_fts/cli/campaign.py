@@ -1,0 +1,151 @@
+"""campaign: the chapter-5 experiments (every law x set point x eta x gain set) and the report.
+
+    campaign                         # everything, key figures, into out/campaign/
+    campaign --figures none          # numbers only
+    campaign --laws smc_sign adftsmc2 --setpoints 1200 --etas 0 1 --gain-sets retuned
+
+Writes to --out: campaign.csv (one row per run: the run, a diverged flag, every Metrics field),
+report.md (our numbers beside the thesis's, the chapter-6 conclusions evaluated) and, with
+--figures key|all, figures/*.png (key: the thesis-like comparisons for each gain set; all:
+also one figure per run). The runs are timed; the figures are drawn afterwards, not timed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from servo_fts.core import campaign as cc
+from servo_fts.core.gainsets import GAIN_SETS
+from servo_fts.core.laws import LAW_NAMES
+
+EXIT_USAGE = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="campaign", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("out/campaign"), help="output directory (default out/campaign)")
+    p.add_argument("--figures", choices=("none", "key", "all"), default="key", help="which figures to draw")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--laws", nargs="+", default=list(LAW_NAMES), help="subset of laws")
+    p.add_argument("--setpoints", nargs="+", type=float, default=list(cc.SETPOINTS), help="set points (rpm)")
+    p.add_argument("--etas", nargs="+", type=float, default=list(cc.ETAS), help="magnet loads in [0, 1]")
+    p.add_argument("--gain-sets", nargs="+", default=list(GAIN_SETS), help="gain sets (thesis, retuned)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def _cell(v: Any) -> str:
+    if isinstance(v, bool):
+        return "1" if v else "0"
+    if isinstance(v, float):
+        return "nan" if not math.isfinite(v) else f"{v:.6g}"
+    return str(v)
+
+
+def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(cc.COLUMNS)
+        for r in rows:
+            w.writerow([_cell(r[c]) for c in cc.COLUMNS])
+
+
+def read_csv(path: Path) -> list[dict[str, Any]]:
+    """campaign.csv back into rows (numbers as floats, flags as bools)."""
+    rows = []
+    with path.open(newline="") as fh:
+        for rec in csv.DictReader(fh):
+            row: dict[str, Any] = {}
+            for k, v in rec.items():
+                if k in ("gain_set", "law", "error"):
+                    row[k] = v
+                elif k == "diverged":
+                    row[k] = v == "1"
+                else:
+                    row[k] = float(v)
+            rows.append(row)
+    return rows
+
+
+def draw_figures(specs: list[cc.RunSpec], which: str, out_dir: Path, progress: bool) -> list[Path]:
+    from servo_fts.core.figures import plot_comparison, plot_run
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sets = cc.figure_sets(specs)
+    if which == "key":
+        sets = [s for s in sets if s[0].startswith("retuned_")] or sets
+    needed = {s.key: s for _, _, runs in sets for s in runs}
+    if which == "all":
+        needed.update({s.key: s for s in specs})
+    results = {}
+    for key, spec in needed.items():
+        try:
+            results[key] = cc.simulate_spec(spec)
+        except (FloatingPointError, OverflowError):
+            continue
+    paths = []
+    for stem, title, runs in sets:
+        traces = {s.law: results[s.key] for s in runs if s.key in results}
+        if traces:
+            paths.append(plot_comparison(traces, title, out_dir / f"{stem}.png"))
+    if which == "all":
+        for spec in specs:
+            if spec.key in results:
+                stem = f"run_{spec.gain_set}_{spec.law}_{spec.setpoint:g}rpm_eta{spec.eta:g}"
+                paths.append(plot_run(results[spec.key], spec.label, out_dir / f"{stem}.png"))
+    return paths
+
+
+def run(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        for gs in args.gain_sets:
+            if gs not in GAIN_SETS and not gs.endswith((".yaml", ".yml")):
+                raise ValueError(f"--gain-sets: unknown {gs!r}, expected {GAIN_SETS}")
+        if args.workers < 1:
+            raise ValueError(f"--workers: must be >= 1, got {args.workers}")
+        specs = cc.matrix(args.laws, args.setpoints, args.etas, args.gain_sets)
+        for gs in args.gain_sets:
+            cc._gains(gs)  # fail early, with the file's name, on a bad gain set
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"campaign: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    progress = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        def progress(it, total):
+            return tqdm(it, total=total, desc="campaign", unit="run", file=sys.stderr)
+
+    t0 = time.perf_counter()
+    rows = cc.run_campaign(specs, workers=args.workers, progress=progress)
+    elapsed = time.perf_counter() - t0
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(rows, out / "campaign.csv")
+    (out / "report.md").write_text(cc.report(rows, args.gain_sets) + "\n")
+    n_div = sum(bool(r["diverged"]) for r in rows)
+    print(f"{len(rows)} runs in {elapsed:.2f} s with {args.workers} worker(s) ({n_div} diverged) -> {out}/")
+    for gs in args.gain_sets:
+        for v in cc.conclusions(rows, gs, args.setpoints, args.etas):
+            print(f"  [{gs}] {v.key}: {v.verdict} — {v.reason}")
+    if args.figures != "none":
+        t1 = time.perf_counter()
+        paths = draw_figures(specs, args.figures, out / "figures", not args.no_progress)
+        print(f"{len(paths)} figures in {time.perf_counter() - t1:.1f} s -> {out / 'figures'}/")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> None:
+    sys.exit(run(argv))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,187 @@
+"""simulate: run one closed-loop scenario and write its time series, figure and metrics.
+
+    simulate --law adftsmc2 --gains retuned --setpoint 1800 --eta 0.8 --out out/sim/a2
+    simulate --scenario my.yaml --eta 1 --eta-at 1.0 --duration 3 --out out/sim/step
+    simulate --law smc_sign --gain beta=8e5 --gain lam=30 --out out/sim/sign
+
+The scenario comes from a YAML/JSON file (`Scenario.from_dict` fields) and/or flags; a flag
+overrides the file. Gains: the named set (thesis | retuned, default retuned) or a params-file
+path, then the file's `gains:` mapping, then each `--gain NAME=VALUE`.
+
+Writes to --out: timeseries.csv (units in the header), figure.png, metrics.json, and prints the
+metrics. Bad input: one line naming the field on stderr, exit code 2. Existing outputs are
+kept unless --overwrite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from servo_fts.core.gainsets import load_gain_set
+from servo_fts.core.laws import LAW_NAMES, make_gains
+from servo_fts.core.metrics import Metrics, metrics_of
+from servo_fts.core.scenario import Scenario
+from servo_fts.core.simulator import TRACES, SimResult, simulate
+
+OUTPUTS = ("timeseries.csv", "figure.png", "metrics.json")
+EXIT_USAGE = 2
+EXIT_FAILED = 1
+
+
+class UsageError(ValueError):
+    """Bad input: reported as one line, exit code 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="simulate", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", type=Path, help="YAML or JSON scenario file (Scenario.from_dict fields)")
+    p.add_argument("--law", help=f"control law, one of {', '.join(LAW_NAMES)} (default adftsmc2)")
+    p.add_argument("--gains", help="gain set: thesis | retuned (default) | path to a params .yaml")
+    p.add_argument("--gain", action="append", default=[], metavar="NAME=VALUE",
+                   help="override one gain of the law (repeatable), e.g. --gain p1=300")
+    p.add_argument("--setpoint", type=float, help="set point (rpm), a step at t = 0")
+    p.add_argument("--eta", type=float, help="magnet load eta in [0, 1]")
+    p.add_argument("--eta-at", type=float,
+                   help="time (s) the load --eta (default 1) is switched on; without it the load is on from t = 0")
+    p.add_argument("--duration", type=float, help="run length (s), default 2")
+    p.add_argument("--rate", type=float, help="control and sample rate (Hz), default 1000")
+    p.add_argument("--seed", type=int, help="noise seed")
+    p.add_argument("--out", type=Path, default=Path("out/sim"), help="output directory (default out/sim)")
+    p.add_argument("--overwrite", action="store_true", help="replace existing outputs in --out")
+    p.add_argument("--no-figure", action="store_true", help="skip figure.png")
+    return p
+
+
+def _load_file(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise UsageError(f"--scenario: cannot read {path}: {exc.strerror}") from None
+    try:
+        doc = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+    except (json.JSONDecodeError, yaml.YAMLError) as exc:
+        raise UsageError(f"--scenario: {path} is not valid {'JSON' if path.suffix == '.json' else 'YAML'}: "
+                         f"{str(exc).splitlines()[0]}") from None
+    if doc is None:
+        return {}
+    if not isinstance(doc, dict):
+        raise UsageError(f"--scenario: {path} must hold a mapping of scenario fields")
+    return doc
+
+
+def _parse_gain(item: str) -> tuple[str, Any]:
+    name, sep, value = item.partition("=")
+    if not sep or not name:
+        raise UsageError(f"--gain: expected NAME=VALUE, got {item!r}")
+    v = yaml.safe_load(value)  # numbers (incl. .nan, 1e5), bools, strings
+    if isinstance(v, str):
+        try:
+            v = float(v)  # "nan", "inf"
+        except ValueError:
+            pass
+    return name.strip(), v
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    """The scenario the flags and file describe; ValueError naming the field otherwise."""
+    d = _load_file(args.scenario) if args.scenario else {}
+    if args.law is not None:
+        d["law"] = args.law
+    law = d.get("law", "adftsmc2")
+    if not isinstance(law, str) or law not in LAW_NAMES:
+        raise UsageError(f"law: unknown law {law!r}, expected one of {', '.join(LAW_NAMES)}")
+    file_gains = d.get("gains") or {}
+    if not isinstance(file_gains, dict):
+        raise UsageError("gains: expected a mapping of gain names to values")
+    overrides = dict(file_gains)
+    overrides.update(_parse_gain(g) for g in args.gain)
+    base = load_gain_set(args.gains or "retuned")[law]
+    d["gains"] = make_gains(law, overrides, base=base)
+    if args.setpoint is not None:
+        d["reference"] = args.setpoint
+    if args.eta is not None or args.eta_at is not None:
+        eta = args.eta if args.eta is not None else 1.0
+        if args.eta_at is None:
+            d["faults"] = {"eta": eta}
+        else:
+            d["faults"] = {"initial": {}, "events": [{"t": args.eta_at, "name": "eta", "value": eta}]}
+    for flag, key in (("duration", "duration"), ("rate", "rate_hz"), ("seed", "seed")):
+        if getattr(args, flag) is not None:
+            d[key] = getattr(args, flag)
+    return Scenario.from_dict(d)
+
+
+def write_csv(result: SimResult, path: Path) -> None:
+    units = SimResult.UNITS
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow([f"{k} [{units[k].split(' ')[0]}]" for k in TRACES])
+        cols = [getattr(result, k) for k in TRACES]
+        for i in range(result.t.size):
+            w.writerow([f"{c[i]:.9g}" for c in cols])
+
+
+def metrics_text(m: Metrics) -> str:
+    lines = [f"{'metric':<22} {'value':>12}  unit"]
+    for k, v in m.as_dict().items():
+        lines.append(f"{k:<22} {v:>12.4g}  {Metrics.UNITS.get(k, '')}")
+    return "\n".join(lines)
+
+
+def _json_safe(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+
+def run(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        sc = scenario_from_args(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"simulate: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    out: Path = args.out
+    wanted = [n for n in OUTPUTS if not (args.no_figure and n == "figure.png")]
+    existing = [n for n in wanted if (out / n).exists()]
+    if existing and not args.overwrite:
+        print(f"simulate: error: --out: {out / existing[0]} exists; pass --overwrite to replace it", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        result = simulate(sc)
+    except (FloatingPointError, OverflowError) as exc:
+        print(f"simulate: error: the closed loop diverged: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    m = metrics_of(result)
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(result, out / "timeseries.csv")
+    gains = {k: v for k, v in vars(sc.gains).items()}
+    doc = {"scenario": {"law": sc.law, "gains": gains, "setpoint": sc.reference.final(), "duration": sc.duration,
+                        "rate_hz": sc.rate_hz, "seed": sc.seed,
+                        "faults": [{"t": e.t, "name": e.name, "value": e.value} for e in sc.faults.events],
+                        "eta_initial": sc.faults.initial.eta},
+           "metrics": _json_safe(m.as_dict()), "units": Metrics.UNITS}
+    (out / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
+    if not args.no_figure:
+        from servo_fts.core.figures import plot_run
+
+        title = f"{sc.law}, {sc.reference.final():g} rpm, η = {sc.faults.state_at(sc.duration).eta:g}"
+        plot_run(result, title, out / "figure.png")
+    print(f"{sc.law}: {sc.n_steps} steps at {sc.rate_hz:g} Hz -> {out}/")
+    print(metrics_text(m))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> None:
+    sys.exit(run(argv))
+
+
+if __name__ == "__main__":
+    main()
