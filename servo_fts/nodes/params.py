@@ -45,7 +45,7 @@ def descriptor(description: str, ptype: int, low: float | None = None, high: flo
 
 def _coerce_override(node: Node, name: str, ptype: int) -> None:
     """An integer in a params file / `:=` override for a DOUBLE parameter becomes a double (30 -> 30.0)."""
-    ov = node._parameter_overrides.get(name)  # noqa: SLF001 - rclpy keeps overrides there
+    ov = node._parameter_overrides.get(name)
     if ov is not None and ptype == ParameterType.PARAMETER_DOUBLE and ov.type_ == Parameter.Type.INTEGER:
         node._parameter_overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(ov.value))
 
