@@ -150,3 +150,19 @@ def test_faults_validate_fields():
         FaultState(actuator_effectiveness=1.5)
     with pytest.raises(ValueError, match="component_model"):
         FaultState(component_model="gremlin")
+
+
+def test_reconfigure_changes_limit_and_estimator_bumplessly():
+    plant = PMSPlant(dt=1e-3)
+    c = _controller("adftsmc2")
+    for _ in range(1500):
+        plant.step(c.step(plant.speed_rpm, 1200.0).u)
+    u_before = c.u_last
+    new = ControllerConfig(law="adftsmc2", u_limit=2.0,
+                           differentiator=DifferentiatorParams(kind="levant"))
+    c.reconfigure(new, RETUNED["adftsmc2"])
+    out = c.step(plant.speed_rpm, 1200.0)
+    assert abs(out.u - u_before) < 0.05
+    assert c.config.u_limit == 2.0
+    with pytest.raises(ValueError, match="dt"):
+        c.reconfigure(replace(new, dt=2e-3), RETUNED["adftsmc2"])

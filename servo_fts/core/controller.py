@@ -74,6 +74,27 @@ class SpeedController:
     def name(self) -> str:
         return self.law.name
 
+    @property
+    def last_output(self) -> ControlOutput | None:
+        return self._last
+
+    def reconfigure(self, config: ControllerConfig, gains: Any) -> None:
+        """Apply a whole new configuration (law, gains, limit, estimator, fade) bumplessly.
+
+        The sample time cannot change (the laws are discretized for it). A new differentiator
+        starts from the last speed and derivative estimate, so x2 does not jump either.
+        """
+        if config.dt != self.config.dt:
+            raise ValueError(f"dt: the control period is fixed at {self.config.dt} s")
+        if config.differentiator != self.config.differentiator:
+            last = self._last
+            self._diff = make_differentiator(config.differentiator, config.dt)
+            if last is not None:
+                self._diff.reset(last.x1, last.x2)
+        self.config = config
+        self._decay = math.exp(-config.dt / config.handover_tau) if config.handover_tau > 0 else 0.0
+        self.switch(config.law, gains)
+
     def switch(self, law_name: str, gains: Any) -> None:
         """Replace the law (or its gains) with a bumpless hand-over from the last output."""
         new_law = make_law(law_name, gains, self.params, self.config.u_limit)

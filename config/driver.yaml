@@ -1,0 +1,35 @@
+# Parameters of the `driver` node (ROS 2 params-file form): `driver --ros-args --params-file config/driver.yaml`.
+# Units are SI (REP 103); see docs/ros.md. Everything except fault.* is read-only after start.
+driver:
+  ros__parameters:
+    backend: sim            # 'sim' (core plant model) or 'serial' (DAQ bridge, servo_fts.hw)
+    rate_hz: 1000.0         # Hz, real-time loop rate and the backend step period
+    lockstep: false         # true: one step per received voltage_command, publish /clock
+    seed: 0                 # sim tacho noise seed
+    lockstep_republish_s: 0.2   # s, lock-step: re-publish the last measurement while idle
+    diagnostics_period_s: 1.0   # s
+    plant:                  # PMSParams (servo_fts/core/plant.py); defaults shown
+      J_m: 1.4e-5
+      K_t: 0.052
+      K_b: 0.057
+      R: 2.5
+      L: 0.0025
+      K_amp: 9.6
+      u_max: 2.5
+    sensor:
+      noise_rpm: 2.0        # rpm, tacho noise std
+      filter_rad_s: 250.0   # rad/s, measurement low-pass corner
+    serial:
+      port: /dev/ttyUSB0
+      baud: 921600
+      tacho_v_per_krpm: 3.0
+      amp_gain: 1.0
+      offset_v: 0.0
+    fault:                  # changeable at runtime, applied at the next period
+      eta: 0.0                      # component fault degree (magnet load), 0..1
+      actuator_effectiveness: 1.0   # theta of eq. 3.39
+      actuator_bias: 0.0            # V
+      sensor_gain: 1.0
+      sensor_bias: 0.0              # rpm
+      sensor_stuck: .nan            # rpm; NaN = not stuck
+      component_model: magnet       # 'magnet' or 'literal'

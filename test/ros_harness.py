@@ -1,0 +1,484 @@
+"""Reusable pytest helper for tests that run servo_fts nodes as real processes on loopback DDS.
+
+No `ros2` CLI or `launch` is needed. Typical use::
+
+    from ros_harness import RosHarness
+
+    def test_something(tmp_path):
+        with RosHarness(tmp_path) as h:                       # own ROS_DOMAIN_ID, LOCALHOST discovery
+            h.start("driver", params={"lockstep": True})       # installed executable (install/.../lib)
+            h.start("controller", params={"controller_type": "pi"}, installed=False)  # python -m
+            js = h.client.subscribe("/joint_states", JointState)
+            h.client.wait_for(lambda: len(js) > 100, timeout=20, what="100 joint_states")
+            res = h.client.set_parameters("/controller", {"setpoint_rpm": 900.0})   # as `ros2 param set`
+            assert res[0].successful, res[0].reason
+        # leaving the block stops every process group (SIGINT, then SIGTERM/SIGKILL), even on failure
+
+Pieces, usable on their own:
+* `allocate_domain_id()`: a ROS_DOMAIN_ID in 1..100 derived from the pid, held with an flock so
+  concurrent test runs on one machine never share a domain.
+* `ros_env(domain)`: the environment for child processes (domain, LOCALHOST discovery,
+  unbuffered output, PYTHONPATH to this checkout for `installed=False`).
+* `NodeProcess`: one child in its own process group with its output in a log file; `stop()`
+  escalates SIGINT -> SIGTERM -> SIGKILL on the whole group.
+* `RosClient`: an rclpy node in the test process with its own Context and executor thread:
+  `subscribe` (returns a thread-safe `Recorder`), `publish`, `wait_for`, `set_parameters`,
+  `set_parameters_atomically`, `get_parameters` -- the same rcl_interfaces services `ros2 param`
+  uses.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+INSTALL_LIB = ROOT / "install" / "servo_fts" / "lib" / "servo_fts"
+_LOCK_DIR = Path("/tmp/servo_fts_ros_domains")
+
+
+# -- domain ids -------------------------------------------------------------------------------
+class DomainLease:
+    """An flock on /tmp/servo_fts_ros_domains/<id>; released by `release()` or process exit."""
+
+    def __init__(self, domain: int, fd: int):
+        self.domain = domain
+        self._fd = fd
+
+    def release(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
+def allocate_domain_id() -> DomainLease:
+    _LOCK_DIR.mkdir(exist_ok=True)
+    start = os.getpid() % 100
+    for i in range(100):
+        domain = 1 + (start + i) % 100
+        fd = os.open(_LOCK_DIR / str(domain), os.O_CREAT | os.O_RDWR, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return DomainLease(domain, fd)
+        except OSError:
+            os.close(fd)
+    raise RuntimeError("no free ROS_DOMAIN_ID in 1..100")
+
+
+def ros_env(domain: int, extra: dict[str, str] | None = None) -> dict[str, str]:
+    env = dict(os.environ)
+    env.update({
+        "ROS_DOMAIN_ID": str(domain),
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        "PYTHONUNBUFFERED": "1",
+        "RCUTILS_COLORIZED_OUTPUT": "0",
+    })
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    env.update(extra or {})
+    return env
+
+
+def param_args(params: dict[str, Any] | None) -> list[str]:
+    """`-p name:=value` pairs; Python values are written as YAML (True -> true, 1.0 -> 1.0)."""
+    out: list[str] = []
+    for k, v in (params or {}).items():
+        if isinstance(v, bool):
+            s = "true" if v else "false"
+        elif isinstance(v, float):
+            s = repr(v) if v == v and v not in (float("inf"), float("-inf")) else {
+                "nan": ".nan", "inf": ".inf", "-inf": "-.inf"}[repr(v)]
+        else:
+            s = str(v)
+        out += ["-p", f"{k}:={s}"]
+    return out
+
+
+# -- processes --------------------------------------------------------------------------------
+class NodeProcess:
+    def __init__(self, cmd: list[str], env: dict[str, str], log_path: Path):
+        self.cmd = cmd
+        self.log_path = log_path
+        self._log = open(log_path, "wb")
+        self.proc = subprocess.Popen(cmd, env=env, stdout=self._log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, start_new_session=True)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def output(self) -> str:
+        if not self._log.closed:
+            self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def kill(self, sig: int = signal.SIGKILL) -> None:
+        """Send `sig` to the whole process group (e.g. SIGKILL to simulate a crash)."""
+        try:
+            os.killpg(self.proc.pid, sig)
+        except ProcessLookupError:
+            pass
+
+    def stop(self, timeout: float = 5.0) -> int | None:
+        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+            if self.proc.poll() is not None:
+                break
+            self.kill(sig)
+            try:
+                self.proc.wait(wait)
+            except subprocess.TimeoutExpired:
+                continue
+        # Children that outlived the leader (none expected) go too.
+        self.kill(signal.SIGKILL)
+        if not self._log.closed:
+            self._log.close()
+        return self.proc.returncode
+
+
+# -- the test-side ROS client -----------------------------------------------------------------
+class Recorder:
+    """Messages received on one topic, with the monotonic receive time; thread-safe reads."""
+
+    def __init__(self, transform: Callable[[Any], Any] | None = None):
+        self._lock = threading.Lock()
+        self._items: list[tuple[float, Any]] = []
+        self._transform = transform
+
+    def __call__(self, msg: Any) -> None:
+        item = self._transform(msg) if self._transform else msg
+        with self._lock:
+            self._items.append((time.monotonic(), item))
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._items)
+
+    def items(self) -> list[tuple[float, Any]]:
+        with self._lock:
+            return list(self._items)
+
+    def messages(self) -> list[Any]:
+        return [m for _, m in self.items()]
+
+    def last(self) -> Any:
+        with self._lock:
+            return self._items[-1][1] if self._items else None
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+
+    def since(self, t_monotonic: float) -> list[Any]:
+        return [m for t, m in self.items() if t >= t_monotonic]
+
+
+class RosClient:
+    def __init__(self, domain: int, name: str = "test_client"):
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        os.environ.pop("ROS_LOCALHOST_ONLY", None)
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self._rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+        self._pubs: dict[str, Any] = {}
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:
+            pass
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=2.0)
+
+    # topics
+    def subscribe(self, topic: str, msg_type: Any, qos: Any = None, transform: Callable[[Any], Any] | None = None
+                  ) -> Recorder:
+        from servo_fts.nodes.msgs import CONTROL_QOS
+
+        rec = Recorder(transform)
+        self.node.create_subscription(msg_type, topic, rec, qos if qos is not None else CONTROL_QOS)
+        return rec
+
+    def publish(self, topic: str, msg: Any, qos: Any = None) -> None:
+        from servo_fts.nodes.msgs import CONTROL_QOS
+
+        if topic not in self._pubs:
+            self._pubs[topic] = self.node.create_publisher(type(msg), topic, qos if qos is not None else CONTROL_QOS)
+        self._pubs[topic].publish(msg)
+
+    def subscriber_count(self, topic: str) -> int:
+        return self.node.count_subscribers(topic)
+
+    def wait_for(self, predicate: Callable[[], Any], timeout: float, what: str = "condition",
+                 poll: float = 0.02, procs: Iterable[NodeProcess] = ()) -> Any:
+        """Poll `predicate` until truthy (returned) or raise TimeoutError naming `what`.
+
+        A process in `procs` that exits meanwhile fails the wait at once, with its output.
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            value = predicate()
+            if value:
+                return value
+            for p in procs:
+                if not p.alive():
+                    raise RuntimeError(f"{p.cmd[0]} exited ({p.proc.returncode}) while waiting for {what}:\n"
+                                       + p.output()[-3000:])
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"timed out after {timeout} s waiting for {what}")
+            time.sleep(poll)
+
+    # parameters (the services `ros2 param set/get` call)
+    def _call(self, srv_type: Any, name: str, request: Any, timeout: float) -> Any:
+        client = self.node.create_client(srv_type, name)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise TimeoutError(f"service {name} not available after {timeout} s")
+            future = client.call_async(request)
+            deadline = time.monotonic() + timeout
+            while not future.done():
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"service {name} did not answer within {timeout} s")
+                time.sleep(0.005)
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    @staticmethod
+    def _param_msgs(values: dict[str, Any]) -> list[Any]:
+        from rclpy.parameter import Parameter
+
+        return [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+
+    def set_parameters(self, node: str, values: dict[str, Any], timeout: float = 10.0) -> list[Any]:
+        """One SetParametersResult per parameter, each set on its own (as `ros2 param set`)."""
+        from rcl_interfaces.srv import SetParameters
+
+        req = SetParameters.Request(parameters=self._param_msgs(values))
+        return list(self._call(SetParameters, f"{node}/set_parameters", req, timeout).results)
+
+    def set_parameters_atomically(self, node: str, values: dict[str, Any], timeout: float = 10.0) -> Any:
+        """One SetParametersResult for all: either every value is taken or none."""
+        from rcl_interfaces.srv import SetParametersAtomically
+
+        req = SetParametersAtomically.Request(parameters=self._param_msgs(values))
+        return self._call(SetParametersAtomically, f"{node}/set_parameters_atomically", req, timeout).result
+
+    def describe_parameters(self, node: str, names: list[str], timeout: float = 10.0) -> dict[str, Any]:
+        """name -> rcl_interfaces/ParameterDescriptor (as `ros2 param describe`)."""
+        from rcl_interfaces.srv import DescribeParameters
+
+        res = self._call(DescribeParameters, f"{node}/describe_parameters", DescribeParameters.Request(names=names),
+                         timeout)
+        return {d.name: d for d in res.descriptors}
+
+    def get_parameters(self, node: str, names: list[str], timeout: float = 10.0) -> dict[str, Any]:
+        from rcl_interfaces.srv import GetParameters
+        from rclpy.parameter import parameter_value_to_python
+
+        res = self._call(GetParameters, f"{node}/get_parameters", GetParameters.Request(names=names), timeout)
+        return {n: parameter_value_to_python(v) for n, v in zip(names, res.values, strict=True)}
+
+
+# -- everything together -----------------------------------------------------------------------
+class RosHarness:
+    """Context manager: a domain, a client, and the node processes started in it."""
+
+    def __init__(self, log_dir: Path, extra_env: dict[str, str] | None = None):
+        self.log_dir = Path(log_dir)
+        self.lease = allocate_domain_id()
+        self.domain = self.lease.domain
+        self.env = ros_env(self.domain, extra_env)
+        self.procs: list[NodeProcess] = []
+        self.client: RosClient | None = None
+
+    def __enter__(self) -> RosHarness:
+        try:
+            self.client = RosClient(self.domain)
+        except Exception:
+            self.lease.release()
+            raise
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def command(self, exe: str, installed: bool = True) -> list[str]:
+        if installed:
+            path = INSTALL_LIB / exe
+            if not path.exists():
+                raise FileNotFoundError(f"{path} not built: run scripts/setup_env.sh")
+            return [str(path)]
+        return [sys.executable, "-m", f"servo_fts.nodes.{exe}"]
+
+    def start(self, exe: str, params: dict[str, Any] | None = None, installed: bool = True,
+              ros_args: list[str] | None = None, tag: str | None = None) -> NodeProcess:
+        cmd = [*self.command(exe, installed), "--ros-args", *param_args(params), *(ros_args or [])]
+        env = dict(self.env)
+        if not installed:
+            env["PYTHONPATH"] = f"{ROOT}{os.pathsep}{env.get('PYTHONPATH', '')}"
+        tag = tag or f"{exe}_{len(self.procs)}"
+        p = NodeProcess(cmd, env, self.log_dir / f"{tag}.log")
+        self.procs.append(p)
+        return p
+
+    def close(self) -> None:
+        errors = []
+        for p in reversed(self.procs):
+            try:
+                p.stop()
+            except Exception as exc:
+                errors.append(exc)
+        if self.client is not None:
+            try:
+                self.client.close()
+            except Exception as exc:
+                errors.append(exc)
+            self.client = None
+        self.lease.release()
+        if errors:
+            raise errors[0]
+
+    def logs(self) -> str:
+        return "\n".join(f"--- {p.log_path.name}\n{p.output()[-2000:]}" for p in self.procs)
+
+
+# -- small message helpers shared by the tests ---------------------------------------------------
+RAD_S_TO_RPM = 60.0 / (2.0 * 3.141592653589793)
+
+
+def stamp_sec(msg: Any) -> float:
+    """header.stamp of a stamped message, in seconds."""
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def speed_rpm(joint_state: Any) -> float:
+    return joint_state.velocity[0] * RAD_S_TO_RPM
+
+
+def statuses(diag_recorder: Recorder, name: str) -> list[Any]:
+    """Every DiagnosticStatus called `name` received so far (from a /diagnostics Recorder)."""
+    return [st for arr in diag_recorder.messages() for st in arr.status if st.name == name]
+
+
+def level(status: Any) -> int:
+    lv = status.level
+    return lv[0] if isinstance(lv, (bytes, bytearray)) else int(lv)
+
+
+def values(status: Any) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+class InProcessDriver:
+    """Plays the driver from the test process, in strict lock-step with a real controller process.
+
+    Each `step()` publishes the backend's measurement on joint_states, waits for the controller's
+    voltage_command answer, and steps the backend with it. Nothing can be lost or reordered,
+    so every consecutive period is observed (what a recorder on a busy machine cannot promise).
+    Retries (re-publish) after `retry_s` without an answer; the controller ignores a repeated
+    stamp, so a retry never double-steps.
+    """
+
+    def __init__(self, client: RosClient, backend: Any = None, joint_states: str = "/joint_states",
+                 command: str = "/voltage_command", signals: bool = False):
+        import threading as _th
+
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64
+
+        from servo_fts.backends import SimBackend
+
+        self.client = client
+        self.backend = backend or SimBackend()
+        self._JointState = JointState
+        self._event = _th.Event()
+        self._u: float | None = None
+        self.commands = client.subscribe(command, Float64, transform=self._on_command)
+        self._sig_event = _th.Event()
+        self._sig: Any = None
+        self.signals: list[dict[str, float]] | None = None
+        if signals:
+            from std_msgs.msg import Float64MultiArray
+
+            from servo_fts.nodes.msgs import SIGNAL_QOS
+
+            self.signals = []
+            client.subscribe("/controller_signals", Float64MultiArray, SIGNAL_QOS, transform=self._on_signals)
+        self._pub = client.node.create_publisher(JointState, joint_states, 10)
+        self.sample = self.backend.read()
+        self.trace: list[tuple[float, float, float]] = []  # (t of measurement, y rpm, u answered)
+
+    def _on_command(self, msg: Any) -> float:
+        self._u = float(msg.data)
+        self._event.set()
+        return self._u
+
+    def _on_signals(self, msg: Any) -> Any:
+        from servo_fts.nodes.msgs import signals_dict
+
+        self._sig = signals_dict(msg)
+        self._sig_event.set()
+        return self._sig
+
+    def measurement(self, velocity: float | None = None) -> Any:
+        from servo_fts.nodes.msgs import JOINT_NAME, stamp
+
+        js = self._JointState()
+        js.header.stamp = stamp(self.sample.t)
+        js.name = [JOINT_NAME]
+        js.position = [float(self.sample.position)]
+        js.velocity = [float(self.sample.velocity if velocity is None else velocity)]
+        return js
+
+    def wait_connected(self, timeout: float = 20.0) -> None:
+        self.client.wait_for(lambda: self._pub.get_subscription_count() > 0
+                             and self.commands_pub_count() > 0, timeout, "controller to connect")
+
+    def commands_pub_count(self) -> int:
+        return self.client.node.count_publishers("/voltage_command")
+
+    def step(self, velocity: float | None = None, timeout: float = 10.0, retry_s: float = 0.5) -> float:
+        """One period: publish (optionally a forged velocity, rad/s), await u, step the backend with it."""
+        msg = self.measurement(velocity)
+        self._event.clear()
+        self._sig_event.clear()
+        deadline = time.monotonic() + timeout
+        self._pub.publish(msg)
+        while not self._event.wait(retry_s):
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no voltage_command for the measurement at t={self.sample.t:.4f} s")
+            self._pub.publish(msg)
+        u = self._u
+        if self.signals is not None:
+            if not self._sig_event.wait(timeout):
+                raise TimeoutError(f"no controller_signals for the measurement at t={self.sample.t:.4f} s")
+            self.signals.append(self._sig)
+        self.trace.append((self.sample.t, self.sample.velocity * RAD_S_TO_RPM, u))
+        self.sample = self.backend.step(u)
+        return u
+
+    def run_until(self, t_end: float) -> None:
+        while self.sample.t < t_end - 1e-9:
+            self.step()

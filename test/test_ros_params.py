@@ -1,0 +1,151 @@
+"""Controller parameters through the real rcl_interfaces services (as `ros2 param set` calls them).
+
+Refusals: negative gains, NaN/inf, unknown law, wrong type, u_limit outside (0, 2.5] V are refused
+with SetParametersResult.successful False and a reason that names the parameter; the running
+law is untouched (same controller_type, no switch counted). A property test sends random values.
+"""
+
+import math
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from rcl_interfaces.msg import ParameterType
+from ros_harness import ROOT, RosHarness, statuses, values
+from sensor_msgs.msg import JointState
+
+from servo_fts.core.laws import LAWS, make_gains
+from servo_fts.core.params import specs_of
+
+CTRL = "/controller"
+FLOAT_GAINS = [(law, f, s) for law, e in LAWS.items() for f, s in specs_of(e.gains).items()]
+
+
+@pytest.fixture(scope="module")
+def loop(tmp_path_factory):
+    """Lock-step driver + controller (pi at 800 rpm), running for the whole module."""
+    with RosHarness(tmp_path_factory.mktemp("params")) as h:
+        procs = [
+            h.start("driver", {"lockstep": True}, installed=False),
+            h.start("controller", {"controller_type": "pi", "setpoint_rpm": 800.0, "use_sim_time": True,
+                                   "feedback_timeout": 5.0, "diagnostics_period_s": 0.1}, installed=False),
+        ]
+        h.js = h.client.subscribe("/joint_states", JointState)
+        h.diag = h.client.subscribe("/diagnostics", DiagnosticArray)
+        h.client.wait_for(lambda: len(h.js) > 50 and statuses(h.diag, "servo_fts: controller"), 30,
+                          "the loop to run", procs=procs)
+        h.procs_ = procs
+        yield h
+
+
+def controller_state(h):
+    """(controller_type, switches) from a /diagnostics status received after this call."""
+    n = len(statuses(h.diag, "servo_fts: controller"))
+    h.client.wait_for(lambda: len(statuses(h.diag, "servo_fts: controller")) > n + 1, 10, "fresh diagnostics",
+                      procs=h.procs_)
+    v = values(statuses(h.diag, "servo_fts: controller")[-1])
+    return v["controller_type"], int(v["switches"])
+
+
+def test_every_gain_is_declared_with_unit_meaning_and_range(loop):
+    names = [f"{law}.{f}" for law, f, _ in FLOAT_GAINS]
+    desc = loop.client.describe_parameters(CTRL, names)
+    for law, f, s in FLOAT_GAINS:
+        d = desc[f"{law}.{f}"]
+        assert d.type == ParameterType.PARAMETER_DOUBLE
+        assert s.unit in d.description and s.description in d.description
+        r = d.floating_point_range[0]
+        assert (r.from_value, r.to_value) == (s.low, s.high)
+    opts = loop.client.describe_parameters(CTRL, ["adftsmc2.regressor", "adftsmc2.projection", "controller_type"])
+    assert opts["adftsmc2.regressor"].type == ParameterType.PARAMETER_STRING
+    assert opts["adftsmc2.projection"].type == ParameterType.PARAMETER_BOOL
+    assert opts["controller_type"].type == ParameterType.PARAMETER_STRING
+
+
+BAD = [
+    ("adftsmc2.p1", -1.0), ("sta.alpha", math.nan), ("pi.kp", math.inf), ("smc_sign.lam", -math.inf),
+    ("controller_type", "fuzzy"), ("pi.ki", "fast"), ("pi.kp", 1), ("adftsmc2.projection", 1.0),
+    ("adftsmc2.regressor", "quantum"), ("u_limit", 0.0), ("u_limit", 3.0), ("setpoint_rpm", math.nan),
+    ("feedback_timeout", -1.0), ("differentiator.kind", "magic"), ("rate_hz", 500.0),
+]
+
+
+@pytest.mark.parametrize(("name", "value"), BAD, ids=[f"{n}={v!r}" for n, v in BAD])
+def test_nonsense_is_refused_with_a_reason_and_the_law_is_untouched(loop, name, value):
+    before = loop.client.get_parameters(CTRL, [name, "controller_type"])
+    law0, switches0 = controller_state(loop)
+    res = loop.client.set_parameters(CTRL, {name: value})[0]
+    assert not res.successful
+    assert name in res.reason
+    assert loop.client.get_parameters(CTRL, [name, "controller_type"]) == pytest.approx(before, nan_ok=True)
+    assert controller_state(loop) == (law0, switches0) == ("pi", switches0)
+
+
+def test_atomic_set_is_all_or_nothing(loop):
+    res = loop.client.set_parameters_atomically(CTRL, {"controller_type": "sta", "sta.k1": 0.004, "sta.alpha": -1.0})
+    assert not res.successful and "sta.alpha" in res.reason
+    assert loop.client.get_parameters(CTRL, ["controller_type", "sta.k1"]) == {"controller_type": "pi",
+                                                                               "sta.k1": 0.003}
+    assert controller_state(loop)[0] == "pi"
+    _, n = controller_state(loop)
+    res = loop.client.set_parameters_atomically(CTRL, {"controller_type": "sta", "sta.k1": 0.004})
+    assert res.successful, res.reason
+    assert controller_state(loop) == ("sta", n + 1)
+    assert loop.client.set_parameters_atomically(CTRL, {"controller_type": "pi"}).successful
+    assert controller_state(loop) == ("pi", n + 2)
+
+
+values_strategy = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True), st.floats(-10.0, 10.0), st.floats(0.0, 1e3),
+    st.integers(-5, 5), st.booleans(), st.text(max_size=5),
+)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(gain=st.sampled_from([g for g in FLOAT_GAINS if g[0] != "pi"]), value=values_strategy)
+def test_random_values_are_accepted_exactly_when_the_core_accepts_them(loop, gain, value):
+    law, f, _ = gain
+    name = f"{law}.{f}"
+    # (pi, the running law, is left out to keep the loop sane; the table above covers it)
+    current = loop.client.get_parameters(CTRL, [f"{law}.{k}" for k in specs_of(LAWS[law].gains)])
+    base = {k.split(".", 1)[1]: v for k, v in current.items()}
+    try:
+        make_gains(law, {**base, f: value})
+        expected = isinstance(value, float)  # ROS parameters are typed: an int is not a double
+    except (ValueError, TypeError):
+        expected = False
+    res = loop.client.set_parameters(CTRL, {name: value})[0]
+    assert res.successful == expected, (name, value, res.reason)
+    if not res.successful:
+        assert name in res.reason
+        assert loop.client.get_parameters(CTRL, [name])[name] == current[name]
+
+
+def test_params_file_and_installed_executable(tmp_path):
+    """`--params-file config/gains_thesis.yaml` on the installed controller; driver.yaml on the installed driver."""
+    with RosHarness(tmp_path) as h:
+        c = h.start("controller", ros_args=["--params-file", str(ROOT / "config" / "gains_thesis.yaml")])
+        d = h.start("driver", ros_args=["--params-file", str(ROOT / "config" / "driver.yaml")])
+        h.client.wait_for(lambda: "controller" in h.client.node.get_node_names()
+                          and "driver" in h.client.node.get_node_names(), 20, "nodes", procs=[c, d])
+        got = h.client.get_parameters(CTRL, ["controller_type", "adftsmc2.kp", "adftsmc2.regressor", "sta.k1"])
+        assert got == {"controller_type": "adftsmc2", "adftsmc2.kp": 30.0, "adftsmc2.regressor": "literal",
+                       "sta.k1": 20.0}
+        dp = h.client.get_parameters("/driver", ["rate_hz", "fault.sensor_stuck", "fault.component_model"])
+        assert dp["rate_hz"] == 1000.0 and math.isnan(dp["fault.sensor_stuck"])
+        assert dp["fault.component_model"] == "magnet"
+
+
+def test_make_backend_factory_without_ros():
+    from servo_fts.backends import SimBackend
+    from servo_fts.nodes.driver import make_backend
+
+    with pytest.raises(ValueError, match="backend: unknown backend 'usb'"):
+        make_backend({"backend": "usb"})
+    b = make_backend({"backend": "sim", "rate_hz": 500.0, "fault.eta": 0.5, "fault.sensor_stuck": math.nan,
+                      "plant.R": 2.4})
+    assert isinstance(b, SimBackend) and b.dt == 0.002
+    assert b.plant.faults.eta == 0.5 and b.plant.faults.sensor_stuck is None and b.plant.params.R == 2.4
+    with pytest.raises(ValueError, match=r"plant\.R: "):
+        make_backend({"backend": "sim", "plant.R": -1.0})
