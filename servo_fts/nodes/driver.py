@@ -269,6 +269,12 @@ class DriverNode(NamedRefusalNode):
         }
         for f in FAULT_FIELDS:
             values["fault." + f] = getattr(self.faults, f)
+        health = getattr(self.backend, "health", None)
+        if health is not None:
+            link = health()
+            values.update({"link." + k: v for k, v in link.items()})
+            if link.get("state") != "up":
+                level, message = msgs.ERROR, f"serial link {link.get('state')}: {link.get('last_error', '')}"
         now = msgs.stamp(s.t) if self.lockstep else self.get_clock().now().to_msg()
         self.pub_diag.publish(msgs.diagnostic_array(now, [msgs.status("servo_fts: driver", level, message, values)]))
 

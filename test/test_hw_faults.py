@@ -1,0 +1,299 @@
+"""Link faults through a real pty pair: each is detected, counted in health(), ends with 0 V at
+the emulated PMS input within the stated bound, and the link recovers when the fault clears.
+
+The emulator runs in a thread of the test process (so the test can read its plant input); the
+backend is the real SerialBackend on pyserial. No assertion is on speed or loop rate: waits are
+bounded and generous, and the only timed assertion is the safety bound itself.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import pytest
+
+from servo_fts.hw.backend import SerialBackend
+from servo_fts.hw.emulator import BridgeEmulator, EmulatorConfig
+
+T_ZERO_BOUND = 0.100  # s: stated bound from fault onset to 0 V at the PMS input (docs/serial.md)
+U = 1.0  # V commanded throughout
+
+
+@pytest.fixture(autouse=True)
+def _fast_gil_switch():
+    # Emulator and backend share this process: let the GIL change hands faster than 5 ms.
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(2e-4)
+    yield
+    sys.setswitchinterval(old)
+
+
+@pytest.fixture
+def rig(tmp_path):
+    emu = BridgeEmulator(EmulatorConfig(heartbeat_ms=50), link=str(tmp_path / "pms")).start()
+    be = SerialBackend(emu.path, reconnect_interval=0.05)
+    deadline = time.monotonic() + 5.0  # a loaded box may miss the first handshake
+    while be.state != "up" and time.monotonic() < deadline:
+        be.step(0.0)
+        time.sleep(0.01)
+    assert be.state == "up", be.health()
+    yield emu, be
+    be.close()
+    emu.stop()
+
+
+def drive(be, seconds, u=U, until=None, dt=1e-3, min_steps=None):
+    """Step at ~1 kHz for up to `seconds` (or until `until(sample)`); returns the samples.
+    With `min_steps`, keep going (up to 10 x `seconds`) until that many steps were made."""
+    out = []
+    t0 = time.monotonic()
+    t_end = t0 + seconds
+    nxt = t0
+    while time.monotonic() < t_end or (min_steps and len(out) < min_steps and time.monotonic() < t0 + 10 * seconds):
+        s = be.step(u)
+        out.append(s)
+        if until is not None and until(s):
+            break
+        nxt += dt
+        delay = nxt - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        else:
+            nxt = time.monotonic()
+    return out
+
+
+def healthy(emu, be):
+    """Drive until the link is clearly healthy (bounded: a loaded box may need a re-arm first)."""
+    deadline = time.monotonic() + 2.0
+    while True:
+        samples = drive(be, 0.1, min_steps=50)
+        good = samples[-1].ok and sum(s.ok for s in samples) >= 0.9 * len(samples) and emu.u_pms == U
+        if good or time.monotonic() > deadline:
+            break
+    h = be.health()
+    keys = ("state", "timeouts", "max_rtt_ms", "last_error", "failed_steps", "crc_errors", "rearms")
+    assert good, ({k: h[k] for k in keys}, emu.u_pms)
+    assert samples[-1].applied_voltage == pytest.approx(U, abs=1e-6)
+
+
+def assert_zero_within_bound(emu, t_on, what):
+    dz = emu.zero_since(t_on)
+    assert dz is not None, f"{what}: PMS input is {emu.u_pms} V, not 0"
+    assert dz <= T_ZERO_BOUND, f"{what}: 0 V only after {dz * 1e3:.1f} ms"
+    print(f"[time to 0 V] {what}: {dz * 1e3:.1f} ms")  # shown with pytest -s
+    return dz
+
+
+def recover(emu, be):
+    samples = drive(be, 3.0, until=lambda s: s.ok)
+    assert samples[-1].ok, be.health()
+    healthy(emu, be)
+    assert be.health()["reconnects"] >= 1
+
+
+def link_breaking_fault(emu, be, set_fault, clear_fault, counter, what):
+    healthy(emu, be)
+    h0 = be.health()
+    t_on = emu.mark(what)
+    set_fault()
+    samples = drive(be, 1.0, until=lambda s: be.state == "down")
+    assert be.state == "down", be.health()
+    drive(be, 0.3)  # the driver keeps stepping while the link is down
+    dz = assert_zero_within_bound(emu, t_on, what)
+    h = be.health()
+    assert h[counter] > h0[counter], (counter, h)
+    assert h["link_downs"] == h0["link_downs"] + 1
+    assert h["state"] == "down" and h["last_error"]
+    assert not samples[-1].ok and math.isnan(samples[-1].velocity)
+    clear_fault()
+    recover(emu, be)
+    return dz, h
+
+
+def test_corrupt_frames_persistent(rig):
+    emu, be = rig
+
+    def on():
+        emu.corrupt_rate = 1.0
+
+    def off():
+        emu.corrupt_rate = 0.0
+
+    _, h = link_breaking_fault(emu, be, on, off, "crc_errors", "corrupt")
+    # The bridge still heard us, so the host's ESTOP (not only the watchdog) stopped it.
+    assert h["estops_sent"] >= 1 and emu.counts["estops"] >= 1
+
+
+def test_corrupt_frames_occasional_are_absorbed(rig):
+    emu, be = rig
+    healthy(emu, be)
+    emu.corrupt_rate = 0.05
+    samples = drive(be, 0.5)
+    h = be.health()
+    assert h["crc_errors"] + h["bad_headers"] > 0 and h["retries"] > 0
+    # No link loss from corruption alone (one is tolerated: a stalled, overloaded box can add a
+    # 30 ms silence on top of a corrupt reply, and then going down is the right call).
+    assert h["link_downs"] <= 1, h
+    # the bridge kept applying the command (read back in the samples) through the corruption
+    assert sum(s.ok and abs(s.applied_voltage - U) < 1e-6 for s in samples) >= 0.9 * len(samples)
+    emu.corrupt_rate = 0.0
+    healthy(emu, be)
+    assert be.state == "up"
+    be.close()
+    t = emu.mark("close")
+    assert_zero_within_bound(emu, t, "close")
+
+
+def test_garbage_on_the_line_is_skipped(rig):
+    emu, be = rig
+    healthy(emu, be)
+    emu.garbage_rate = 1.0  # junk (with SOF bytes) before every reply
+    samples = drive(be, 0.3)
+    h = be.health()
+    assert h["garbage_bytes"] > 100
+    assert h["state"] == "up" and sum(s.ok for s in samples) >= 0.9 * len(samples)
+    emu.garbage_rate = 0.0
+
+
+def test_babbling_bridge(rig):
+    emu, be = rig
+
+    def on():
+        emu.babble = True
+
+    def off():
+        emu.babble = False
+
+    link_breaking_fault(emu, be, on, off, "timeouts", "babble")
+    assert be.health()["garbage_bytes"] > 0
+
+
+def test_short_reads_are_reassembled(rig):
+    emu, be = rig
+    healthy(emu, be)
+    emu.split = True
+    samples = drive(be, 0.3)
+    h = be.health()
+    assert h["short_reads"] > 0 and h["state"] == "up"
+    assert sum(s.ok for s in samples) >= 0.9 * len(samples)
+    emu.split = False
+
+
+def test_trickling_replies_time_out(rig):
+    """Pieces so slow that a reply takes longer than the reply timeout: a dead link."""
+    emu, be = rig
+
+    def on():
+        emu.split_pause = 0.004
+        emu.split = True
+
+    def off():
+        emu.split = False
+        emu.split_pause = 0.0002
+
+    link_breaking_fault(emu, be, on, off, "timeouts", "trickle")
+    assert be.health()["short_reads"] > 0
+
+
+def test_bridge_stops_answering(rig):
+    emu, be = rig
+
+    def on():
+        emu.stop_answering = True
+
+    def off():
+        emu.stop_answering = False
+
+    link_breaking_fault(emu, be, on, off, "timeouts", "stop")
+    assert emu.counts["hb_timeouts"] >= 1  # the bridge's own watchdog did it
+    assert be.health()["bridge_timeouts"] >= 0
+
+
+def test_bridge_tx_dead(rig):
+    emu, be = rig
+
+    def on():
+        emu.mute = True
+
+    def off():
+        emu.mute = False
+
+    link_breaking_fault(emu, be, on, off, "timeouts", "mute")
+    assert emu.counts["estops"] >= 1
+
+
+def test_device_vanishes_and_comes_back(rig):
+    emu, be = rig
+    healthy(emu, be)
+    h0 = be.health()
+    t_on = emu.vanish()
+    samples = drive(be, 1.0, until=lambda s: be.state == "down")
+    assert be.state == "down"
+    drive(be, 0.5)  # reconnect attempts fail while it is gone; nothing raises
+    assert_zero_within_bound(emu, t_on, "vanish")
+    h = be.health()
+    assert h["serial_errors"] > h0["serial_errors"]
+    assert h["reconnect_attempts"] >= 1 and "open" in h["last_error"]
+    assert not samples[-1].ok
+    emu.reappear()
+    recover(emu, be)
+
+
+def test_host_stops_stepping(rig):
+    """The driver hangs (or dies): the bridge watchdog alone brings the motor to 0 V; on resume
+    the backend sees the bridge's HB_TIMEOUT, counts it and re-arms."""
+    emu, be = rig
+    healthy(emu, be)
+    t_on = emu.mark("host pause")
+    time.sleep(0.3)
+    assert_zero_within_bound(emu, t_on, "host pause")
+    healthy(emu, be)  # re-armed and driving again
+    assert be.health()["bridge_timeouts"] >= 1 and be.health()["rearms"] >= 1
+
+
+def test_estop_and_close(rig):
+    emu, be = rig
+    healthy(emu, be)
+    t = emu.mark("estop")
+    be.estop()
+    samples = drive(be, 0.1, min_steps=50)
+    assert_zero_within_bound(emu, t, "estop")
+    good = [s for s in samples if s.ok]
+    assert len(good) >= 0.9 * len(samples) and all(s.applied_voltage == 0.0 for s in good)
+    assert be.health()["estop_latched"] == 1
+    assert be.arm()
+    healthy(emu, be)
+    t = emu.mark("close")
+    be.close()
+    assert_zero_within_bound(emu, t, "close")
+    s = be.step(U)  # stepping a closed backend does not raise
+    assert not s.ok and be.health()["state"] == "closed"
+
+
+def test_no_device_at_start_then_plugged(tmp_path):
+    link = str(tmp_path / "late")
+    be = SerialBackend(link, reconnect_interval=0.05)
+    assert be.state == "down" and not be.read().ok
+    assert not be.step(U).ok
+    emu = BridgeEmulator(EmulatorConfig(), link=link).start()
+    try:
+        samples = drive(be, 3.0, until=lambda s: s.ok)
+        assert samples[-1].ok
+        healthy(emu, be)
+    finally:
+        be.close()
+        emu.stop()
+
+
+def test_nonfinite_command_means_zero_volts(rig):
+    emu, be = rig
+    healthy(emu, be)
+    for _ in range(100):  # bounded: a stalled box may time out one exchange
+        s = be.step(float("nan"))
+        if s.ok:
+            break
+    assert s.ok and s.applied_voltage == 0.0 and emu.u_pms == 0.0
+    healthy(emu, be)

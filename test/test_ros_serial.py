@@ -1,0 +1,43 @@
+"""The whole real-rig path through ROS: driver (backend serial) -> protocol -> pseudo-terminal ->
+bridge_emulator (the core plant) and the controller node, as separate processes."""
+
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from ros_harness import ROOT, NodeProcess, RosHarness, level, speed_rpm, statuses, values
+from sensor_msgs.msg import JointState
+
+from servo_fts.nodes.msgs import ERROR, OK
+
+SETPOINT = 1200.0
+DRIVER = "servo_fts: driver"
+
+
+def test_closed_loop_over_the_serial_backend_and_link_loss_is_reported(tmp_path):
+    link = tmp_path / "pms_bridge"
+    with RosHarness(tmp_path) as h:
+        emu = NodeProcess([sys.executable, "-m", "servo_fts.hw.emulator", "--link", str(link)],
+                          {**h.env, "PYTHONPATH": str(ROOT)}, tmp_path / "emulator.log")
+        h.procs.append(emu)
+        h.client.wait_for(lambda: link.exists(), 20, "the emulator's pty link", procs=[emu])
+        procs = [h.start("driver", {"backend": "serial", "serial.port": str(link), "diagnostics_period_s": 0.2}),
+                 h.start("controller", {"controller_type": "pi", "setpoint_rpm": SETPOINT})]
+        js = h.client.subscribe("/joint_states", JointState)
+        diag = h.client.subscribe("/diagnostics", DiagnosticArray)
+
+        def near_setpoint():
+            last = [speed_rpm(m) for m in js.messages()[-200:]]
+            return len(last) == 200 and abs(sum(last) / 200 - SETPOINT) < 0.02 * SETPOINT
+
+        h.client.wait_for(near_setpoint, 40, "1200 rpm through the serial backend", procs=procs)
+        h.client.wait_for(lambda: any(level(s) == OK and values(s).get("link.state") == "up"
+                                      for s in statuses(diag, DRIVER)), 10, "link up on /diagnostics")
+        t_kill = time.monotonic()
+        emu.kill()
+
+        def link_error_reported():
+            return any(st.name == DRIVER and level(st) == ERROR and "serial link" in st.message
+                       for arr in diag.since(t_kill) for st in arr.status)
+
+        h.client.wait_for(link_error_reported, 10, "link loss as ERROR on /diagnostics", procs=procs)
