@@ -149,3 +149,12 @@ def test_make_backend_factory_without_ros():
     assert b.plant.faults.eta == 0.5 and b.plant.faults.sensor_stuck is None and b.plant.params.R == 2.4
     with pytest.raises(ValueError, match=r"plant\.R: "):
         make_backend({"backend": "sim", "plant.R": -1.0})
+
+
+def test_stamp_carries_rounded_nanoseconds_into_seconds():
+    from servo_fts.nodes.msgs import stamp, to_sec
+
+    for t in (0.0, 1.0, 1.9999999999, 2.0000000001, 123.456789):
+        s = stamp(t)
+        assert 0 <= s.nanosec < 1_000_000_000
+        assert abs(to_sec(s) - t) < 1e-9

@@ -3,7 +3,7 @@ or J_t, d_k and the tacho scale of a real rig from a recorded step response.
 
     identify --from reported [--out params.yaml]
     identify --csv step.csv            # columns t (s), u (V), y (tacho V)
-    identify --bag path/to/bag         # a recorded step experiment (applied_voltage, joint_states)
+    identify --bag path/to/bag         # a recorded open-loop step (applied_voltage, joint_states)
 """
 
 from __future__ import annotations
@@ -16,17 +16,17 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from servo_fts.bag.errors import BagError
 from servo_fts.core.identify import identify_from_reported
-from servo_fts.core.plant import PMSParams
+from servo_fts.core.plant import RPM_PER_RAD_S, PMSParams
 
 
-def _from_series(t: np.ndarray, u: np.ndarray, y_tacho_v: np.ndarray, tacho_guess: float | None) -> dict:
-    try:
-        from servo_fts.hw.calibrate import calibrate_from_step
-    except ImportError as exc:  # pragma: no cover - only when the hw module is absent
-        raise SystemExit(f"identify: rig calibration is unavailable: {exc}") from None
-    res = calibrate_from_step(t, u, y_tacho_v, PMSParams(), tacho_guess)
-    return {k: float(v) for k, v in vars(res).items() if isinstance(v, (int, float))}
+def _from_series(t: np.ndarray, u: np.ndarray, y: np.ndarray, tacho_guess: float | None,
+                 position_rad: np.ndarray | None = None) -> dict:
+    from servo_fts.hw.calibrate import calibrate_from_step
+
+    res = calibrate_from_step(t, u, y, PMSParams(), tacho_guess, position_rad=position_rad)
+    return {k: (float(v) if isinstance(v, (int, float)) else v) for k, v in vars(res).items()}
 
 
 def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -40,16 +40,39 @@ def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return data["t"], data["u"], data["y"]
 
 
-def _read_bag(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    try:
-        from servo_fts.bag.reader import read_series
-    except ImportError as exc:
-        raise SystemExit(f"identify: bag reading is unavailable: {exc}") from None
-    s = read_series(path)
-    t, u, w = s["t"], s["u_applied"], s["speed_rad_s"]
-    # The bag stores the measured speed in SI; express it as the rig's tacho voltage at the
-    # nominal 2.5 V per 1000 rpm so the same calibration runs on both sources.
-    return t, u, w * 60.0 / (2.0 * np.pi) / 1000.0 * 2.5
+def unfilter(y: np.ndarray, corner_rad_s: float, dt: float) -> np.ndarray:
+    """Invert the driver's exact first-order measurement filter, y[k+1] = y[k] + a (x[k+1] - y[k]).
+
+    The calibration models the motor, not the filter; left in, its 1/corner lag biases the fit.
+    Returns x[1:] aligned with y[1:] (one sample shorter)."""
+    if corner_rad_s <= 0:
+        return y[1:]
+    a = 1.0 - float(np.exp(-corner_rad_s * dt))
+    return y[:-1] + np.diff(y) / a
+
+
+def _read_bag(path: Path, corner_rad_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(t s, applied voltage V, measured speed rad/s, encoder angle rad) of an open-loop step bag."""
+    from servo_fts.bag import decode
+    from servo_fts.bag.reader import BagReader
+
+    with BagReader(path) as r:
+        missing = [t for t in ("/applied_voltage", "/joint_states") if t not in r.topics]
+        if missing:
+            raise ValueError(f"{path}: a step-response bag needs {', '.join(missing)}")
+        series = r.scan(["/applied_voltage", "/joint_states"])
+        u = decode.float64(series["/applied_voltage"])
+        js = decode.joint_states(series["/joint_states"])
+    # The driver publishes applied_voltage(k) just before joint_states(k): pair them by index.
+    n = min(u.size, js.velocity.size)
+    if n < 50:
+        raise ValueError(f"{path}: only {n} samples; record at least a second of the step")
+    t = js.stamp[:n] - js.stamp[0]
+    dt = float(np.median(np.diff(t)))
+    speed = unfilter(js.velocity[:n], corner_rad_s, dt)  # aligned with samples 1..n-1
+    # applied_voltage(k) is what acted during the sample that ended with joint_states(k):
+    # u[k+1] was held over [t_k, t_k+1).
+    return t[1:n - 1] - t[1], u[2:n], speed[:-1], js.position[1 : n - 1]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,16 +83,23 @@ def main(argv: list[str] | None = None) -> int:
     src.add_argument("--csv", type=Path, help="step response CSV with columns t,u,y (s, V, tacho V)")
     src.add_argument("--bag", type=Path, help="a recorded step-response bag")
     ap.add_argument("--tacho-guess", type=float, default=None, help="tacho scale guess, V per 1000 rpm")
+    ap.add_argument("--filter-rad-s", type=float, default=250.0,
+                    help="--bag: the driver's sensor.filter_rad_s, undone before fitting (0 = none)")
     ap.add_argument("--out", type=Path, help="write the result as YAML (plant parameters)")
     args = ap.parse_args(argv)
     try:
         if args.csv is not None:
             result = _from_series(*_read_csv(args.csv), args.tacho_guess)
         elif args.bag is not None:
-            result = _from_series(*_read_bag(args.bag), args.tacho_guess)
+            t, u, w, pos = _read_bag(args.bag, args.filter_rad_s)
+            result = _from_series(t, u, w, args.tacho_guess, position_rad=pos)
+            # The bag's speed is already scaled by the driver's tacho setting (rad/s); the fitted
+            # scale of it is the correction factor to apply to serial.tacho_v_per_krpm.
+            rad_s_per_krpm = 1000.0 / RPM_PER_RAD_S
+            result["tacho_scale_correction"] = result.pop("tacho_v_per_krpm") / rad_s_per_krpm
         else:
             result = identify_from_reported().as_dict()
-    except ValueError as exc:
+    except (ValueError, OSError, BagError) as exc:
         print(f"identify: {exc}", file=sys.stderr)
         return 2
     print(json.dumps(result, indent=2))

@@ -24,8 +24,9 @@ LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
 
 
 def stamp(t: float) -> Time:
-    sec = int(t // 1)
-    return Time(sec=sec, nanosec=round((t - sec) * 1e9) % 1_000_000_000)
+    # Round once in integer nanoseconds, so 1.9999999999 s carries into the seconds field.
+    ns = round(t * 1e9)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def to_sec(t: Time) -> float:

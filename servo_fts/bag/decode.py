@@ -1,0 +1,219 @@
+"""numpy decoding of the CDR messages of our topics, straight from a RawSeries.
+
+CDR (XCDR1, little endian, as rmw_fastrtps writes): a 4-byte encapsulation header, then the
+fields, each aligned to its size relative to the end of that header. When every message of a
+topic has the same layout (same size, same names/labels), each numeric field is at a fixed
+offset, and decoding a column is a single gather. Messages of a different layout (or big-endian)
+fall back to a per-message decode.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+from servo_fts.bag.errors import BagError
+from servo_fts.bag.reader import RawSeries
+
+
+class _Cdr:
+    """Minimal little-endian CDR cursor over one message (offsets are payload positions)."""
+
+    def __init__(self, data: bytes):
+        if len(data) < 4 or data[1] not in (0, 1):
+            raise BagError("not a CDR message")
+        self.le = data[1] == 1
+        self.d = data
+        self.p = 0
+        self.e = "<" if self.le else ">"
+
+    def _align(self, n: int) -> None:
+        self.p += (-self.p) % n
+
+    def _un(self, fmt: str, size: int) -> float | int:
+        self._align(size)
+        (v,) = struct.unpack_from(self.e + fmt, self.d, 4 + self.p)
+        self.p += size
+        return v
+
+    def u32(self) -> int:
+        return int(self._un("I", 4))
+
+    def i32(self) -> int:
+        return int(self._un("i", 4))
+
+    def f64(self) -> float:
+        return float(self._un("d", 8))
+
+    def u8(self) -> int:
+        v = self.d[4 + self.p]
+        self.p += 1
+        return v
+
+    def string(self) -> str:
+        n = self.u32()
+        s = self.d[4 + self.p : 4 + self.p + max(0, n - 1)].decode("utf-8", "replace")
+        self.p += n
+        return s
+
+    def f64seq(self) -> tuple[int, int]:
+        """(payload offset of the first element, length) of a float64[]; skips it."""
+        n = self.u32()
+        if n:
+            self._align(8)
+        off = self.p
+        self.p += 8 * n
+        return off, n
+
+
+def _gather_f64(series: RawSeries, rel: np.ndarray | int) -> np.ndarray:
+    idx = (series.offsets + 4 + rel)[:, None] + np.arange(8)
+    return series.buf[idx].copy().view("<f8").ravel()
+
+
+def _gather_u32(series: RawSeries, rel: int, dtype: str = "<u4") -> np.ndarray:
+    idx = (series.offsets + 4 + rel)[:, None] + np.arange(4)
+    return series.buf[idx].copy().view(dtype).ravel()
+
+
+def _uniform(series: RawSeries, const: np.ndarray) -> bool:
+    """All messages have the first one's size, are little-endian and agree on the `const` bytes."""
+    if len(series) == 0:
+        return True
+    if not np.all(series.sizes == series.sizes[0]):
+        return False
+    if not np.all(series.buf[series.offsets + 1] == 1):
+        return False
+    if const.size == 0:
+        return True
+    rows = series.buf[series.offsets[:, None] + const]
+    return bool(np.all(rows == rows[0]))
+
+
+def float64(series: RawSeries) -> np.ndarray:
+    """std_msgs/Float64 `data` of every message."""
+    if len(series) and np.all(series.sizes == 12) and np.all(series.buf[series.offsets + 1] == 1):
+        return _gather_f64(series, 0)
+    return np.array([_Cdr(series.payload(i)).f64() for i in range(len(series))], dtype=float)
+
+
+def boolean(series: RawSeries) -> np.ndarray:
+    """std_msgs/Bool `data` of every message."""
+    if len(series) == 0:
+        return np.zeros(0, dtype=bool)
+    return series.buf[series.offsets + 4] != 0
+
+
+@dataclass
+class JointStates:
+    stamp: np.ndarray  # s (header stamp)
+    position: np.ndarray  # rad
+    velocity: np.ndarray  # rad/s
+    effort: np.ndarray
+
+
+def _joint_layout(data: bytes, joint: str) -> tuple[float, dict[str, tuple[int, int]], int]:
+    c = _Cdr(data)
+    sec = c.i32()
+    nsec = c.u32()
+    c.string()
+    names = [c.string() for _ in range(c.u32())]
+    j = names.index(joint) if joint in names else 0
+    fields = {}
+    for name in ("position", "velocity", "effort"):
+        off, n = c.f64seq()
+        fields[name] = (off + 8 * j, n)
+    return sec + nsec * 1e-9, fields, j
+
+
+def joint_states(series: RawSeries, joint: str = "pms_motor") -> JointStates:
+    """sensor_msgs/JointState of joint `joint` (nan where a field is empty)."""
+    n = len(series)
+    if n == 0:
+        e = np.zeros(0)
+        return JointStates(e, e, e, e)
+    _, layout, _ = _joint_layout(series.payload(0), joint)
+    size = int(series.sizes[0])
+    numeric = np.zeros(size, dtype=bool)
+    numeric[:12] = True  # encapsulation options may differ; the stamp changes
+    numeric[4:12] = True
+    for off, cnt in layout.values():
+        if cnt:
+            numeric[4 + off : 4 + off + 8] = True
+    if _uniform(series, np.flatnonzero(~numeric)):
+        sec = _gather_u32(series, 0, "<i4").astype(float)
+        nsec = _gather_u32(series, 4).astype(float)
+        cols = {k: (_gather_f64(series, off) if cnt else np.full(n, np.nan)) for k, (off, cnt) in layout.items()}
+        return JointStates(sec + nsec * 1e-9, cols["position"], cols["velocity"], cols["effort"])
+    stamp = np.empty(n)
+    cols = {k: np.full(n, np.nan) for k in ("position", "velocity", "effort")}
+    for i in range(n):
+        data = series.payload(i)
+        stamp[i], lay, _ = _joint_layout(data, joint)
+        le = "<" if data[1] == 1 else ">"
+        for k, (off, cnt) in lay.items():
+            if cnt:
+                cols[k][i] = struct.unpack_from(le + "d", data, 4 + off)[0]
+    return JointStates(stamp, cols["position"], cols["velocity"], cols["effort"])
+
+
+def _multiarray_layout(data: bytes) -> tuple[list[str], int, int]:
+    c = _Cdr(data)
+    labels = []
+    for _ in range(c.u32()):
+        labels.append(c.string())
+        c.u32()
+        c.u32()
+    c.u32()
+    off, n = c.f64seq()
+    return labels, off, n
+
+
+def multiarray(series: RawSeries) -> tuple[list[str], np.ndarray]:
+    """std_msgs/Float64MultiArray: (names from layout.dim[0].label split at ',', data n x k)."""
+    n = len(series)
+    if n == 0:
+        return [], np.zeros((0, 0))
+    labels, off, k = _multiarray_layout(series.payload(0))
+    names = [s.strip() for s in labels[0].split(",")] if labels else [f"c{i}" for i in range(k)]
+    size = int(series.sizes[0])
+    numeric = np.zeros(size, dtype=bool)
+    numeric[:4] = True
+    numeric[4 + off : 4 + off + 8 * k] = True
+    if _uniform(series, np.flatnonzero(~numeric)):
+        idx = (series.offsets + 4 + off)[:, None] + np.arange(8 * k)
+        data = series.buf[idx].copy().view("<f8").reshape(n, k)
+        return names, data
+    out = np.full((n, k), np.nan)
+    for i in range(n):
+        d = series.payload(i)
+        _lab, o, kk = _multiarray_layout(d)
+        le = "<" if d[1] == 1 else ">"
+        vals = struct.unpack_from(f"{le}{min(k, kk)}d", d, 4 + o)
+        out[i, : len(vals)] = vals
+    return names, out
+
+
+def clock(series: RawSeries) -> np.ndarray:
+    """rosgraph_msgs/Clock in s."""
+    if len(series) == 0:
+        return np.zeros(0)
+    if _uniform(series, np.zeros(0, dtype=np.int64)):
+        return _gather_u32(series, 0, "<i4").astype(float) + _gather_u32(series, 4).astype(float) * 1e-9
+    out = np.empty(len(series))
+    for i in range(len(series)):
+        c = _Cdr(series.payload(i))
+        out[i] = c.i32() + c.u32() * 1e-9
+    return out
+
+
+def deserialize_all(series: RawSeries) -> list:
+    """Any type, as rclpy message objects (slow path; rclpy needs no DDS for this)."""
+    from rclpy.serialization import deserialize_message
+
+    from servo_fts.bag.msgdefs import msg_class
+
+    cls = msg_class(series.type)
+    return [deserialize_message(series.payload(i), cls) for i in range(len(series))]

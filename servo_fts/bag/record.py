@@ -1,0 +1,356 @@
+"""`record`: record servo_fts topics to a rosbag2 MCAP bag.
+
+    record [-o BAG] [--topics joint_states,voltage_command,...] [--duration S] [--overwrite]
+
+Subscriptions are raw (serialized CDR bytes; nothing is deserialised). A dedicated thread waits
+on all of them and drains each ready one completely (rcl take, no executor overhead per message),
+with the rmw's received/source timestamps as log/publish time; a writer thread, fed through a
+queue, writes to disk, so a slow disk never blocks the subscriptions. The subscription queues
+are deep (KEEP_LAST 10000 per topic) and RELIABLE where the publisher offers it.
+
+At start the recorder stores the experiment configuration in the bag (MCAP metadata record
+"servo_fts.experiment" and metadata.yaml custom_data): servo_fts version, topics, and the
+current parameters of /controller and /driver (list/get_parameters services) when they run;
+/parameter_events then records every change. SIGINT/SIGTERM or --duration end the recording
+with a complete bag.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import platform
+import queue
+import struct
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import servo_fts
+from servo_fts.bag import topics as tps
+from servo_fts.bag.errors import BagError, cli
+from servo_fts.bag.msgdefs import msg_class
+from servo_fts.bag.writer import DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_INTERVAL, BagWriter
+
+SUB_DEPTH = 10000
+PARAM_NODES = ("/controller", "/driver", "/eta_monitor")
+DEFERRED = ("/clock",)
+_STOP = object()
+
+
+@dataclass
+class RecordStats:
+    received: dict[str, int] = field(default_factory=dict)
+    written: int = 0
+    max_queue: int = 0
+    writer_cpu_s: float = 0.0
+    take_cpu_s: float = 0.0
+    wall_s: float = 0.0
+
+
+def base_experiment(topics: list[str], extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    exp: dict[str, Any] = {
+        "servo_fts_version": servo_fts.__version__,
+        "recorded_by": "servo_fts record",
+        "started": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "host": platform.node(),
+        "topics": topics,
+    }
+    exp.update(extra or {})
+    return exp
+
+
+def fetch_parameters(node: Any, executor: Any, nodes: tuple[str, ...] = PARAM_NODES,
+                     timeout: float = 1.5) -> dict[str, Any]:
+    from servo_fts.bag.rosutil import ParamClient
+
+    pc = ParamClient(node, executor)
+    out = {}
+    for n in nodes:
+        vals = pc.get_all(n, timeout)
+        if vals is not None:
+            out[n] = vals
+    return out
+
+
+class Recorder:
+    """Record `topics` into the bag at `path` from an rclpy context (rclpy.init done by the caller).
+
+    start() subscribes and starts the threads; stop() takes what is left, finishes the bag and
+    returns statistics. Runs its own node; do not add that node to an executor."""
+
+    def __init__(self, path: str | Path, topics: list[str] | None = None, *, overwrite: bool = False,
+                 experiment: dict[str, Any] | None = None, chunk_size: int = DEFAULT_CHUNK_SIZE,
+                 flush_interval: float = DEFAULT_FLUSH_INTERVAL, node_name: str = "servo_fts_recorder"):
+        import rclpy
+
+        self.topics = tps.select(topics)
+        self.writer = BagWriter(path, overwrite=overwrite, chunk_size=chunk_size, flush_interval=flush_interval,
+                                experiment=experiment if experiment is not None else base_experiment(self.topics))
+        self.path = self.writer.path
+        self.node = rclpy.create_node(node_name, start_parameter_services=False,
+                                      enable_rosout=False)
+        self.stats = RecordStats(received=dict.fromkeys(self.topics, 0))
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._subs: list[Any] = []
+        self._take_thread: threading.Thread | None = None
+        self._write_thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._t0 = 0.0
+        # Latest joint_states header stamp (ns; sim time in lock-step) and count: the experiment's clock.
+        self.last_stamp_ns = -1
+        self.js_count = 0
+        self.diagnostics_raw: list[bytes] = []  # the first /diagnostics messages (experiment readiness)
+
+    # -- setup -----------------------------------------------------------------------------
+    def _qos(self, topic: str) -> Any:
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        infos = self.node.get_publishers_info_by_topic(topic)
+        # Reliable unless a publisher offers only best effort (a reliable reader would not match it).
+        best_effort = (topic in DEFERRED and not infos) or any(
+            i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos)
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=SUB_DEPTH,
+                          reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE)
+
+    def offered_qos(self, topic: str) -> list[dict[str, Any]]:
+        infos = self.node.get_publishers_info_by_topic(topic)
+        if not infos:
+            return [tps.default_offered_qos(topic)]
+        return [tps.qos_profile_to_dict(i.qos_profile) for i in infos]
+
+    def _subscribe(self, t: str) -> Any:
+        return self.node.create_subscription(msg_class(tps.TOPICS[t]), t, lambda _m: None, self._qos(t), raw=True)
+
+    def start(self) -> None:
+        for t in self.topics:
+            # /clock is offered best-effort by rclcpp nodes but reliable by ours: with no publisher
+            # to look at yet, subscribe once one appears, with its QoS (the take loop polls).
+            deferred = t in DEFERRED and not self.node.get_publishers_info_by_topic(t)
+            self._subs.append(None if deferred else self._subscribe(t))
+        self._t0 = time.monotonic()
+        self._write_thread = threading.Thread(target=self._write_loop, name="bag-writer", daemon=True)
+        self._take_thread = threading.Thread(target=self._take_loop, name="bag-take", daemon=True)
+        self._write_thread.start()
+        self._take_thread.start()
+
+    def wait_matched(self, topics: list[str] | None = None, timeout: float = 5.0) -> bool:
+        """Until every topic in `topics` has at least one publisher matched (or timeout)."""
+        want = [t for t in (topics or self.topics)]
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            subs = dict(zip(self.topics, self._subs, strict=False))
+            if all(subs[t] is not None and subs[t].get_publisher_count() > 0 for t in want if t in subs):
+                return True
+            time.sleep(0.02)
+        return False
+
+    # -- the two threads --------------------------------------------------------------------
+    def _take_loop(self) -> None:
+        t_cpu = time.thread_time()
+        try:
+            self._take_loop_waitset()
+        except BaseException as exc:
+            self._error = exc
+        finally:
+            self.stats.take_cpu_s = time.thread_time() - t_cpu
+            self._q.put(_STOP)
+
+    def _take_loop_waitset(self) -> None:
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        def entities() -> tuple[list[Any], list[Any], list[int], Any]:
+            live = [i for i, s in enumerate(self._subs) if s is not None]
+            hs = [self._subs[i].handle for i in live]
+            return hs, [self._subs[i].msg_type for i in live], live, \
+                _rclpy.WaitSet(max(1, len(hs)), 0, 0, 0, 0, 0, self.node.context.handle)
+
+        handles, types, slot, ws = entities()
+        next_poll = time.monotonic() + 0.1
+        seen = [False] * len(self.topics)
+        received = [0] * len(self.topics)
+        put = self._q.put
+        js = self.topics.index("/joint_states") if "/joint_states" in self.topics else -1
+        diag = self.topics.index("/diagnostics") if "/diagnostics" in self.topics else -1
+        diag_raw = self.diagnostics_raw
+        stamp = struct.Struct("<iI").unpack_from
+        try:
+            while True:
+                stopping = self._stop.is_set()
+                if handles:
+                    ws.clear_entities()
+                    for h in handles:
+                        ws.add_subscription(h)
+                    ws.wait(0 if stopping else 50_000_000)
+                elif not stopping:
+                    time.sleep(0.05)
+                got = 0
+                if None in self._subs and not stopping and time.monotonic() >= next_poll:
+                    next_poll = time.monotonic() + 0.1
+                    added = False
+                    for i, sub in enumerate(self._subs):
+                        if sub is None and self.node.get_publishers_info_by_topic(self.topics[i]):
+                            self._subs[i] = self._subscribe(self.topics[i])
+                            added = True
+                    if added:
+                        handles, types, slot, ws = entities()
+                for j, h in enumerate(handles):
+                    i = slot[j]
+                    with h:
+                        while True:
+                            r = h.take_message(types[j], True)
+                            if r is None:
+                                break
+                            if not seen[i]:
+                                seen[i] = True
+                                put(("topic", i, self.offered_qos(self.topics[i])))
+                            info = r[1]
+                            put((i, info["received_timestamp"], info["source_timestamp"],
+                                 info.get("publication_sequence_number", 0), r[0]))
+                            received[i] += 1
+                            got += 1
+                            if i == diag and len(diag_raw) < 200:
+                                diag_raw.append(r[0])
+                            if i == js:
+                                sec, nsec = stamp(r[0], 4)
+                                self.last_stamp_ns = sec * 1_000_000_000 + nsec
+                                self.js_count += 1
+                if stopping and got == 0:
+                    break
+                if got:
+                    time.sleep(0.002)  # let messages batch up: fewer wake-ups per message
+        finally:
+            self.stats.received = dict(zip(self.topics, received, strict=False))
+
+    def _write_loop(self) -> None:
+        t_cpu = time.thread_time()
+        w = self.writer
+        channels: dict[int, int] = {}
+        get = self._q.get
+        written = 0
+        try:
+            while True:
+                try:
+                    item = get(timeout=0.1)
+                except queue.Empty:
+                    w.flush_due()
+                    continue
+                if item is _STOP:
+                    break
+                if item[0] == "topic":
+                    _, i, qos = item
+                    channels[i] = w.add_topic(self.topics[i], tps.TOPICS[self.topics[i]], qos)
+                    continue
+                i, recv, src, seq, data = item
+                w.write(channels[i], recv, data, src, seq)
+                written += 1
+                if written % 256 == 0:
+                    w.flush_due()
+                    self.stats.max_queue = max(self.stats.max_queue, self._q.qsize())
+        except BaseException as exc:
+            self._error = exc
+        finally:
+            self.stats.written = written
+            self.stats.writer_cpu_s = time.thread_time() - t_cpu
+
+    # -- the end ----------------------------------------------------------------------------
+    def set_events(self, events: dict[str, Any]) -> None:
+        """What actually happened when (stored at the end as metadata "servo_fts.events")."""
+        self.writer.events = events
+
+    def stop(self) -> RecordStats:
+        """Take everything still queued in the subscriptions, finish the bag, return statistics."""
+        self._stop.set()
+        if self._take_thread is not None:
+            self._take_thread.join()
+        if self._write_thread is not None:
+            self._write_thread.join()
+        self.stats.wall_s = time.monotonic() - self._t0
+        self.writer.close()
+        for s in self._subs:
+            if s is not None:
+                self.node.destroy_subscription(s)
+        self.node.destroy_node()
+        if self._error is not None:
+            raise BagError(f"recording failed: {self._error}") from self._error
+        return self.stats
+
+
+def default_output() -> str:
+    return "servo_fts_" + _dt.datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
+
+
+@cli("record")
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="record", description="Record servo_fts topics to a rosbag2 MCAP bag.")
+    ap.add_argument("-o", "--output", default=None, help="bag directory to create (default servo_fts_<date>)")
+    ap.add_argument("--topics", nargs="*", default=None,
+                    help=f"topics to record (default all: {', '.join(t.lstrip('/') for t in tps.DEFAULT_TOPICS)})")
+    ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing output bag")
+    ap.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE, help="MCAP chunk size in bytes")
+    ap.add_argument("--flush-interval", type=float, default=DEFAULT_FLUSH_INTERVAL,
+                    help="finish a chunk at least this often (s): bounds what a crash loses")
+    ap.add_argument("--no-params", action="store_true", help="do not fetch /controller, /driver parameters")
+    ap.add_argument("--wait-for", nargs="*", default=None,
+                    help="wait (up to --wait-timeout s) for publishers on these topics before the clock starts")
+    ap.add_argument("--wait-timeout", type=float, default=10.0)
+    ap.add_argument("--stats-json", default=None, help="write recording statistics (counts, CPU) to this file")
+    args, ros_args = ap.parse_known_args(argv)
+    if args.duration is not None and not args.duration > 0:
+        raise BagError("--duration must be a positive number of seconds")
+    if args.chunk_size < 1024:
+        raise BagError("--chunk-size must be at least 1024 bytes")
+    topics = tps.select(args.topics)
+    wait_for = tps.select(args.wait_for) if args.wait_for else []
+    from servo_fts.bag.writer import prepare_output
+
+    out = args.output or default_output()
+    prepare_output(out, args.overwrite)  # fail fast before starting ROS; the writer re-creates it
+    Path(out).rmdir()
+    from servo_fts.bag.rosutil import init_ros, shutdown_ros, stop_event_on_signals
+
+    stop = stop_event_on_signals()
+    init_ros(ros_args)
+    try:
+        extra: dict[str, Any] = {}
+        if not args.no_params:
+            import rclpy
+            from rclpy.executors import SingleThreadedExecutor
+
+            pnode = rclpy.create_node("servo_fts_recorder_params")
+            ex = SingleThreadedExecutor()
+            ex.add_node(pnode)
+            try:
+                extra["parameters"] = fetch_parameters(pnode, ex)
+            finally:
+                ex.shutdown()
+                pnode.destroy_node()
+        rec = Recorder(out, topics, overwrite=args.overwrite, experiment=base_experiment(topics, extra),
+                       chunk_size=args.chunk_size, flush_interval=args.flush_interval)
+        rec.start()
+        if wait_for and not rec.wait_matched(wait_for, args.wait_timeout):
+            print(f"record: warning: no publisher on some of {wait_for} after {args.wait_timeout} s", file=sys.stderr)
+        print(f"record: recording {len(topics)} topics to {rec.path}", file=sys.stderr, flush=True)
+        end = None if args.duration is None else time.monotonic() + args.duration
+        while not stop.is_set() and (end is None or time.monotonic() < end):
+            stop.wait(0.05 if end is None else max(0.0, min(0.05, end - time.monotonic())))
+        stats = rec.stop()
+        if args.stats_json:
+            import dataclasses
+            import json
+
+            Path(args.stats_json).write_text(json.dumps(dataclasses.asdict(stats), indent=1))
+        print(f"record: wrote {stats.written} messages ({sum(stats.received.values())} received) "
+              f"to {rec.path}", file=sys.stderr)
+        return 0
+    finally:
+        shutdown_ros()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,124 @@
+"""`replay`: republish a bag's topics with their original timing (serialized bytes, no decoding).
+
+    replay BAG [--rate 1.0] [--start-offset 0] [--topics eta_hat,applied_voltage,joint_states]
+           [--wait-for-subscribers S]
+
+Messages go out in log-time order, message i at wall time start + (log_i - log_first) / rate,
+each topic with the QoS it was recorded with (reliability, durability, depth of its first
+offered profile). So eta_monitor, or anything else, can re-run on recorded data: e.g.
+`replay BAG --topics eta_hat applied_voltage joint_states` next to a fresh eta_monitor.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from servo_fts.bag.errors import BagError, cli
+from servo_fts.bag.msgdefs import msg_class
+from servo_fts.bag.reader import BagReader
+
+
+def _qos(profiles: Any) -> Any:
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    p = profiles[0] if isinstance(profiles, list) and profiles and isinstance(profiles[0], dict) else {}
+    rel = ReliabilityPolicy.BEST_EFFORT if p.get("reliability") == "best_effort" else ReliabilityPolicy.RELIABLE
+    dur = DurabilityPolicy.TRANSIENT_LOCAL if p.get("durability") == "transient_local" else DurabilityPolicy.VOLATILE
+    depth = max(10, int(p.get("depth", 10) or 10))
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=rel, durability=dur)
+
+
+class Replay:
+    """The messages to send, in order: (topic index, log time ns, payload)."""
+
+    def __init__(self, bag: str | Path, topics: list[str] | None = None, start_offset: float = 0.0):
+        with BagReader(bag) as r:
+            present = r.topics
+            names = list(present) if not topics else [t if t.startswith("/") else "/" + t for t in topics]
+            for t in names:
+                if t not in present:
+                    raise BagError(f"{bag}: no topic {t} in the bag (it has {', '.join(present) or 'none'})")
+            series = r.scan(names)
+            self.topics = names
+            self.types = {t: present[t].type for t in names}
+            self.qos = {t: present[t].offered_qos_profiles for t in names}
+            log = np.concatenate([series[t].log_ns for t in names]) if names else np.zeros(0, dtype=np.int64)
+            which = np.concatenate([np.full(len(series[t]), i) for i, t in enumerate(names)]) if names else log
+            pos = np.concatenate([np.arange(len(series[t])) for t in names]) if names else log
+            order = np.argsort(log, kind="stable")
+            self.log_ns = log[order]
+            first = int(self.log_ns[0]) if self.log_ns.size else 0
+            keep = self.log_ns >= first + int(start_offset * 1e9)
+            self.log_ns = self.log_ns[keep]
+            self.payloads = [series[names[int(which[j])]].payload(int(pos[j])) for j in order[keep]]
+            self.index = [int(which[j]) for j in order[keep]]
+
+    def __len__(self) -> int:
+        return len(self.payloads)
+
+    def run(self, node: Any, rate: float = 1.0, wait_for_subscribers: float = 0.0, stop: Any = None,
+            min_subscribers: int = 1) -> dict[str, int]:
+        pubs = [node.create_publisher(msg_class(self.types[t]), t, _qos(self.qos[t])) for t in self.topics]
+        if wait_for_subscribers > 0:
+            end = time.monotonic() + wait_for_subscribers
+            while time.monotonic() < end and any(p.get_subscription_count() < min_subscribers for p in pubs):
+                time.sleep(0.02)
+        sent = [0] * len(pubs)
+        if not self.payloads:
+            return dict(zip(self.topics, sent, strict=False))
+        log0 = int(self.log_ns[0])
+        wall0 = time.monotonic()
+        for i, (k, data) in enumerate(zip(self.index, self.payloads, strict=False)):
+            if stop is not None and stop.is_set():
+                break
+            delay = wall0 + (int(self.log_ns[i]) - log0) * 1e-9 / rate - time.monotonic()
+            if delay > 0.0005:
+                time.sleep(delay)
+            pubs[k].publish(data)
+            sent[k] += 1
+        return dict(zip(self.topics, sent, strict=False))
+
+
+@cli("replay")
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="replay", description="Republish a bag's topics with their original timing.")
+    ap.add_argument("bag")
+    ap.add_argument("--rate", type=float, default=1.0, help="playback speed factor (2 = twice as fast)")
+    ap.add_argument("--start-offset", type=float, default=0.0, help="skip the first S seconds of the bag")
+    ap.add_argument("--topics", nargs="*", default=None, help="topics to replay (default all in the bag)")
+    ap.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
+                    help="wait up to S s for every topic to have --min-subscribers subscribers before starting")
+    ap.add_argument("--min-subscribers", type=int, default=1, metavar="N")
+    args, ros_args = ap.parse_known_args(argv)
+    if not args.rate > 0:
+        raise BagError("--rate must be a positive factor")
+    if args.start_offset < 0:
+        raise BagError("--start-offset must be >= 0 s")
+    topics = [t for item in (args.topics or []) for t in item.split(",") if t.strip()] or None
+    rp = Replay(args.bag, topics, args.start_offset)
+    from servo_fts.bag.rosutil import init_ros, shutdown_ros, stop_event_on_signals
+
+    stop = stop_event_on_signals()
+    init_ros(ros_args)
+    try:
+        import rclpy
+
+        node = rclpy.create_node("servo_fts_replay")
+        print(f"replay: {len(rp)} messages on {len(rp.topics)} topics at x{args.rate:g}", file=sys.stderr, flush=True)
+        sent = rp.run(node, args.rate, args.wait_for_subscribers, stop, args.min_subscribers)
+        time.sleep(0.2)  # let reliable writers deliver the tail
+        node.destroy_node()
+        print(f"replay: sent {sum(sent.values())} messages", file=sys.stderr)
+        return 0
+    finally:
+        shutdown_ros()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

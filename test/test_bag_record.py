@@ -1,0 +1,114 @@
+"""Recording through DDS: nothing lost at 1 kHz, SIGINT gives a complete bag, SIGKILL a reindexable one.
+
+Each test runs in its own ROS_DOMAIN_ID with LOCALHOST discovery (ros_harness); every process
+started here is in its own process group and is stopped (SIGINT -> SIGTERM -> SIGKILL) in teardown.
+The publisher is `servo_fts.bag.synthetic` (every servo_fts topic at 1 kHz, reliable).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from ros_harness import NodeProcess, allocate_domain_id, ros_env
+
+from servo_fts.bag import decode
+from servo_fts.bag.errors import BagError
+from servo_fts.bag.reader import BagReader
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def env():
+    lease = allocate_domain_id()
+    e = ros_env(lease.domain)
+    e["PYTHONPATH"] = f"{ROOT}{os.pathsep}{e.get('PYTHONPATH', '')}"
+    yield e
+    lease.release()
+
+
+@pytest.fixture
+def procs():
+    started: list[NodeProcess] = []
+    yield started
+    for p in reversed(started):
+        p.stop()
+
+
+def _py(*args: str) -> list[str]:
+    return [sys.executable, "-m", *args]
+
+
+def _publish(env: dict, tmp_path: Path, duration: float) -> dict[str, int]:
+    out = subprocess.run(_py("servo_fts.bag.synthetic", "--rate", "1000", "--duration", str(duration),
+                             "--wait-subscribers", "1"), env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])["counts"]
+
+
+def test_nothing_lost_at_1khz_and_sigint_leaves_a_complete_bag(tmp_path: Path, env: dict, procs: list) -> None:
+    bag = tmp_path / "bag"
+    stats = tmp_path / "stats.json"
+    rec = NodeProcess(_py("servo_fts.bag.record", "-o", str(bag), "--no-params", "--stats-json", str(stats)),
+                      env, tmp_path / "record.log")
+    procs.append(rec)
+    published = _publish(env, tmp_path, 4.0)
+    assert published["/joint_states"] == 4000
+    rec.kill(signal.SIGINT)
+    assert rec.proc.wait(30) == 0, rec.output()
+    with BagReader(bag) as r:  # complete: summary, footer and metadata.yaml
+        recorded = {t: e.count for t, e in r.topics.items()}
+        assert r.metadata["message_count"] == r.message_count
+        js = decode.joint_states(r.scan(["/joint_states"])["/joint_states"])
+    for topic, n in published.items():
+        assert recorded.get(topic) == n, (topic, recorded.get(topic), n)
+    assert np.all(np.diff(js.stamp) > 0)  # in order, no duplicates
+    s = json.loads(stats.read_text())
+    assert s["written"] == sum(s["received"].values()) == sum(recorded.values())
+
+
+def test_sigkill_then_reindex_keeps_every_complete_chunk(tmp_path: Path, env: dict, procs: list) -> None:
+    bag = tmp_path / "bag"
+    rec = NodeProcess(_py("servo_fts.bag.record", "-o", str(bag), "--no-params", "--chunk-size", "16384"),
+                      env, tmp_path / "record.log")
+    procs.append(rec)
+    pub = subprocess.Popen(_py("servo_fts.bag.synthetic", "--rate", "1000", "--duration", "6",
+                               "--wait-subscribers", "1"), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           start_new_session=True)
+    try:
+        mcap = bag / "bag_0.mcap"
+        deadline = time.monotonic() + 60
+        while not (mcap.exists() and mcap.stat().st_size > 200_000):  # progress, not time: well into the run
+            assert time.monotonic() < deadline and pub.poll() is None, rec.output()
+            time.sleep(0.05)
+        rec.kill(signal.SIGKILL)
+        rec.proc.wait(10)
+    finally:
+        try:
+            os.killpg(pub.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        pub.wait(10)
+    assert not (bag / "metadata.yaml").exists()
+    with pytest.raises(BagError, match="reindex"):
+        BagReader(bag)
+    data = mcap.read_bytes()
+    from test_bag_format import _complete_chunk_messages
+
+    expected = _complete_chunk_messages(data)
+    out = subprocess.run(_py("servo_fts.bag.reindex", str(bag)), env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    with BagReader(bag) as r:
+        assert r.message_count == expected > 0
+        u = decode.float64(r.scan(["/voltage_command"])["/voltage_command"])
+        assert r.experiment["recorded_by"] == "servo_fts record"
+    # What survived is the beginning of the run, without gaps: 1.0 + 0.001 k for k = 0..n-1.
+    np.testing.assert_allclose(u, 1.0 + 0.001 * np.arange(u.size), rtol=0, atol=1e-12)

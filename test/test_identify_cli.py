@@ -1,0 +1,65 @@
+"""`identify` end to end: from the thesis's reported results, and from a recorded open-loop
+step-response bag (written with the project's bag writer from the sim backend, read back)."""
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import pytest
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from servo_fts.backends import SimBackend
+from servo_fts.bag.writer import BagWriter
+from servo_fts.core.plant import PMSParams, SensorParams
+from servo_fts.nodes.msgs import stamp
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+def run_identify(*args):
+    return subprocess.run([sys.executable, "-m", "servo_fts.cli.identify", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120, env={"PYTHONPATH": str(ROOT), "PATH": ""})
+
+
+def test_identify_from_reported_prints_the_plant_defaults():
+    out = run_identify("--from", "reported")
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout)
+    assert res["J_t"] == pytest.approx(PMSParams().J_t, rel=0.02)
+    assert res["d_k"] == pytest.approx(PMSParams().d_k, rel=0.02)
+
+
+def _step_bag(path, truth):
+    be = SimBackend(truth, SensorParams(noise_rpm=0.5), dt=1e-3, seed=3)
+    w = BagWriter(path)
+    cu = w.add_topic("/applied_voltage", "std_msgs/msg/Float64")
+    cj = w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+    for k in range(2500):
+        s = be.step(1.5 if k >= 100 else 0.0)
+        t_ns = round(s.t * 1e9)
+        w.write(cu, t_ns, serialize_message(Float64(data=s.applied_voltage)))
+        js = JointState(name=["pms_motor"], position=[s.position], velocity=[s.velocity])
+        js.header.stamp = stamp(s.t)
+        w.write(cj, t_ns, serialize_message(js))
+    w.close()
+
+
+def test_identify_from_a_step_bag_recovers_the_rig(tmp_path):
+    truth = replace(PMSParams(), J_t=3.0e-4, d_k=7.0e-4, ripple_torque=0.0)
+    bag = tmp_path / "step"
+    _step_bag(bag, truth)
+    out = run_identify("--bag", str(bag))
+    assert out.returncode == 0, out.stderr
+    res = json.loads(out.stdout)
+    assert res["J_t"] == pytest.approx(3.0e-4, rel=0.01)
+    assert res["d_k"] == pytest.approx(7.0e-4, rel=0.01)
+    assert res["tacho_scale_correction"] == pytest.approx(1.0, abs=0.005)
+
+
+def test_identify_refuses_a_missing_bag_without_traceback(tmp_path):
+    out = run_identify("--bag", str(tmp_path / "nope"))
+    assert out.returncode == 2
+    assert "identify:" in out.stderr and "Traceback" not in out.stderr
