@@ -188,3 +188,11 @@ def test_runs_are_deterministic():
     c, _ = run("smc_sign", 1200.0, 0.5, seed=3)
     assert not np.array_equal(a.u, c.u)
     assert math.isfinite(float(np.sum(a.u)))
+
+
+@pytest.mark.parametrize("law", ["adftsmc1", "adftsmc2"])
+def test_saturated_start_up_is_not_read_as_a_fault(law):
+    """With projection on, adaptation pauses while u sits at +-u_limit (the acceleration phase)."""
+    res, _ = run(law, 1800.0, 0.0)
+    assert np.any(np.abs(res.u) >= 2.5)  # the start-up does saturate
+    assert np.max(res.eta_hat) < 0.2, np.max(res.eta_hat)

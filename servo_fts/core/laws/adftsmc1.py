@@ -11,7 +11,8 @@ Errata handled: (2) d(x,t) is dropped from 4.13; (4) the u-dynamics are stiff
 (5) the printed gains are kept as one configuration, a retuned set lives beside them;
 (6) the fault regressor [x2 + x1 + u] of 4.27 is `FaultRegressor`, printed form or physical;
 (7) e_dot is the controller's x2 estimate. eta_hat is kept in [0, 1] by projection (switchable)
-and then clipped. The state u is clipped to the output limit (anti-windup).
+and then clipped; with projection on, adaptation also pauses while u sits at the output limit
+(the estimator's model assumes the commanded u acts). u is clipped to the limit (anti-windup).
 Lyapunov function V = s^2/2 + eta_tilde^2/(2Y) (4.15).
 Units: s in rpm/s; T in 1/s; H in (rpm/s)/V; p1 in 1/s; p2 in rpm/s^2.
 """
@@ -75,7 +76,8 @@ class ADFTSMC1(ControlLaw):
         u_next, frac = exact_first_order(self.u, a, b_eq + b_sw, dt)
         u_sw = b_sw / a * frac
         self.u = self._clip(u_next)
-        rate = project_eta(eta, gn.Y * s * (phi + reg.psi * self.u), gn.projection)
+        rate = project_eta(eta, gn.Y * s * (phi + reg.psi * self.u),
+                           gn.projection, abs(self.u) >= self.u_limit)
         self._eta_hat = min(1.0, max(0.0, eta + rate * dt)) if gn.projection else eta + rate * dt
         s_dot = 0.0 if self._s_prev is None else (s - self._s_prev) / dt
         self._s_prev = s

@@ -11,7 +11,8 @@ Errata handled: (1) the printed 4.38 drops the factor 1/H on the first bracket; 
 proof 4.50 have it, so it is restored here; (2) d(x,t) is dropped; (4) the u-dynamics, with
 a = p1 + kd (g + eta_hat psi)/H ~ 4e9 1/s for Table 5.4, are integrated exactly; (5) printed and
 retuned gains are both configurations; (6) general fault regressor; (7) e_dot = x2 estimate.
-eta_hat in [0, 1] by projection (switchable). Lyapunov function
+eta_hat in [0, 1] by projection (switchable; it also pauses adaptation while u sits at the output
+limit, where the estimator's model that the commanded u acts no longer holds). Lyapunov function
 V = sigma_dot^2/2 + eta_tilde^2/(2Y) (4.40).
 Units: e in rpm; sigma_dot in rpm; kp 1/s, ki 1/s^2, kd 1; H in rpm/V; p1 1/s; p2 rpm/s.
 Handover seeds int(e) so that the quasi-static voltage equals the last applied one.
@@ -100,7 +101,8 @@ class ADFTSMC2(ControlLaw):
         u_sw = b_sw / a * frac
         self.u = self._clip(u_next)
         eta = self._eta_hat
-        rate = project_eta(eta, gn.Y * gn.kd * sigma_dot * (reg.phi(x1, x2) + reg.psi * self.u), gn.projection)
+        rate = project_eta(eta, gn.Y * gn.kd * sigma_dot * (reg.phi(x1, x2) + reg.psi * self.u),
+                           gn.projection, abs(self.u) >= self.u_limit)
         eta = eta + rate * dt
         self._eta_hat = min(1.0, max(0.0, eta)) if gn.projection else eta
         self.int2_e += self.int_e * dt

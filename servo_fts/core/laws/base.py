@@ -96,10 +96,16 @@ class ControlLaw:
         return -lim if u < -lim else (lim if u > lim else u)
 
 
-def project_eta(eta_hat: float, rate: float, enabled: bool) -> float:
-    """Projection onto [0, 1]: stop adapting outward at a bound (a switchable safeguard)."""
+def project_eta(eta_hat: float, rate: float, enabled: bool, saturated: bool = False) -> float:
+    """Projection onto [0, 1]: stop adapting outward at a bound (a switchable safeguard).
+
+    While the control is at its limit the model the estimator relies on (u acts on the plant as
+    commanded) does not hold, and the tracking error would be read as a fault: adaptation is
+    frozen then (with projection enabled), so a saturated start-up does not raise eta_hat."""
     if not enabled:
         return rate
+    if saturated:
+        return 0.0
     if (eta_hat <= 0.0 and rate < 0.0) or (eta_hat >= 1.0 and rate > 0.0):
         return 0.0
     return rate
