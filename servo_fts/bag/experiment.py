@@ -35,11 +35,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from servo_fts.bag import topics as tps
 from servo_fts.bag.errors import BagError, cli
 from servo_fts.core.faults import FaultState
+from servo_fts.core.gainsets import read_yaml
 from servo_fts.core.plant import PMSParams, SensorParams
 from servo_fts.core.scenario import Scenario
 
@@ -109,11 +108,9 @@ def spec_from_dict(d: dict[str, Any], gain_set: str | None = None) -> Experiment
 def load_spec(path: str | Path, gain_set: str | None = None) -> ExperimentSpec:
     p = Path(path)
     try:
-        doc = yaml.safe_load(p.read_text())
-    except FileNotFoundError:
-        raise BagError(f"scenario file not found: {p}") from None
-    except yaml.YAMLError as exc:
-        raise BagError(f"{p}: not valid YAML: {exc}") from None
+        doc = read_yaml(p, "scenario file")
+    except (FileNotFoundError, ValueError) as exc:
+        raise BagError(str(exc)) from None
     if isinstance(doc, dict) and "scenario" in doc and isinstance(doc["scenario"], dict):
         doc = {**doc["scenario"], **{k: v for k, v in doc.items() if k in ("lockstep", "gain_set")}}
     return spec_from_dict(doc, gain_set)

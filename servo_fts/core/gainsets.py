@@ -41,14 +41,19 @@ def gain_set_path(name_or_path: str) -> Path:
     return config_dir() / f"gains_{name_or_path}.yaml"
 
 
-def read_params_file(path: Path, node: str = "controller") -> dict[str, Any]:
-    """The ros__parameters mapping of `node` (or of '/**') in a ROS 2 params file."""
+def read_yaml(path: Path, what: str) -> Any:
+    """A YAML document; FileNotFoundError / ValueError with a one-line reason naming `what`."""
     try:
-        doc = yaml.safe_load(path.read_text())
+        return yaml.safe_load(Path(path).read_text())
     except FileNotFoundError:
-        raise FileNotFoundError(f"gain set file not found: {path}") from None
+        raise FileNotFoundError(f"{what} not found: {path}") from None
     except yaml.YAMLError as exc:
         raise ValueError(f"{path}: not valid YAML: {exc}") from None
+
+
+def read_params_file(path: Path, node: str = "controller") -> dict[str, Any]:
+    """The ros__parameters mapping of `node` (or of '/**') in a ROS 2 params file."""
+    doc = read_yaml(path, "gain set file")
     if not isinstance(doc, dict):
         raise ValueError(f"{path}: expected a mapping of node names")
     for key in (node, "/" + node, "/**"):
