@@ -20,6 +20,7 @@ FaultState and applied at the top of the next period. fault.sensor_stuck = NaN m
 
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import threading
@@ -292,6 +293,12 @@ def spin(nodes, multithreaded: bool = False) -> None:
     ex = MultiThreadedExecutor() if multithreaded else SingleThreadedExecutor()
     for n in nodes:
         ex.add_node(n)
+    # Each 1 kHz period allocates a few short-lived messages; the cyclic collector's passes over
+    # everything setup created are what show up as millisecond period outliers. Freeze the setup
+    # objects and collect the young generation less often (the loop builds no reference cycles).
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(20_000, 50, 100)
     try:
         ex.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
