@@ -135,6 +135,8 @@ def test_experiment_against_running_nodes(tmp_path: Path) -> None:
                                  "--eta-at", "0.3", "--duration", "1.0", "-o", str(tmp_path / "run")),
                              env=env, capture_output=True, text=True, timeout=120)
         assert out.returncode == 0, out.stderr[-3000:] + h.logs()
+        # The rig is left as found: the fault the experiment switched on is off again.
+        assert h.client.get_parameters("/driver", ["fault.eta"])["fault.eta"] == 0.0
     run = load_run(tmp_path / "run")
     with BagReader(tmp_path / "run") as r:
         params = r.experiment["parameters"]

@@ -249,6 +249,8 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
     ex.add_node(node)
     pc = ParamClient(node, ex)
     events: dict[str, Any] = {"applied": []}
+    restore: dict[str, Any] | None = None  # running nodes: the driver's fault.* as found, put back after
+    setpoint_pub = None
     try:
         setpoint_pub = node.create_publisher(Float64, "setpoint_rpm", 10)
         exp = base_experiment(topic_list, {"recorded_by": "servo_fts experiment", "experiment": spec_to_dict(spec),
@@ -297,6 +299,8 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
                 t0_ns = rec.last_stamp_ns
             events["t0_ns"] = t0_ns
         else:
+            found = pc.get_all("/driver") or {}
+            restore = {k: found[k] for k in fault_params(sc.faults.initial) if k in found}
             pc.set("/controller", controller_params(sc, with_setpoint=False))
             pc.set("/driver", fault_params(sc.faults.initial))
             exp["parameters"] = fetch_parameters(node, ex)
@@ -355,6 +359,15 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
                 rec.stop()
             except BagError:
                 pass
+        if launcher is None and setpoint_pub is not None:
+            # Against running nodes (a rig): leave the motor at rest and the faults as found, also
+            # after an error mid-run, rather than at the experiment's last set point and fault.
+            setpoint_pub.publish(Float64(data=0.0))
+            if restore:
+                try:
+                    pc.set("/driver", restore)
+                except BagError as exc:
+                    print(f"experiment: could not restore the driver's faults: {exc}", file=sys.stderr)
         if launcher is not None:
             launcher.stop()
         ex.shutdown()
