@@ -17,7 +17,7 @@ controller:
     # p2 gives a +-p2/g = 0.0025 V switching term (it also absorbs up to p2/|phi| ~ 0.007 of eta error); Y sized so that eta_hat converges in ~0.3 s.
     adftsmc1: {T: 20.0, H: 0.01, p1: 250.0, p2: 1.0e+4, Y: 1.0e-9, regressor: physical, projection: true}
     # Surface kd s^2 + kp s + ki with kd = 1 and poles at -15, -105 1/s; H = 1e4 rpm/V makes u a
-    # real state with time constant H/(kd g) ~ 2.5 ms, so the switching term is integrated
+    # real state (pole p1 + kd g/H ~ 650 1/s, ~1.5 ms), so the switching term is integrated
     # (the point of a dynamic second-order law); anti-windup in the law.
     adftsmc2: {kp: 120.0, ki: 1600.0, kd: 1.0, H: 1.0e+4, p1: 250.0, p2: 1.0e+4, Y: 1.0e-9, regressor: physical, projection: true}
     pi: {kp: 0.002, ki: 0.04}

@@ -141,23 +141,26 @@ def _sliding_start(res, surface, band):
 
 
 def test_lyapunov_smc_3_10():
+    """Reaching phase: V = s^2/2 decreases (to 0.1 % of V at its start); sliding phase: the sampled
+    law keeps s inside the boundary layer, V <= Delta^2/2."""
     res = _quiet("smc_sat")
     V = 0.5 * res.s**2
     band = RETUNED["smc_sat"].delta
-    # Tolerance: inside the boundary layer the sampled law only keeps |s| <= Delta.
-    _assert_nonincreasing(V, res.t, _sliding_start(res, res.s, band), 0.5 * band**2)
+    t_slide = _sliding_start(res, res.s, band)
+    reach = (res.t >= 0.01) & (res.t <= t_slide)
+    rise = np.maximum.accumulate(V[reach][::-1])[::-1] - V[reach]
+    assert np.max(rise) <= 1e-3 * V[reach][0]
+    assert np.max(V[res.t > t_slide]) <= 0.5 * band**2
 
 
 def test_lyapunov_pid_sosmc_3_33():
     res = _quiet("pid_sosmc")
     kd = RETUNED["pid_sosmc"].kd
     V = res.s_dot**2 / (2 * kd)
-    g = ModelCoefficients.from_params(PMSParams()).g
     # The sampled sign law cannot hold sigma_dot = 0: it settles in a limit cycle whose amplitude is
     # the switching increment kd*beta*dt over the ~4 samples by which the measurement filter and the
     # derivative estimate delay it. Stated tolerance: V may rise by (4 kd beta dt)^2 / (2 kd).
     step = kd * RETUNED["pid_sosmc"].beta * 1e-3
-    assert g > 0
     _assert_nonincreasing(V, res.t, _sliding_start(res, res.s_dot, step), (4 * step) ** 2 / (2 * kd))
 
 

@@ -13,7 +13,7 @@ from servo_fts.core.faults import FaultEvent, FaultSchedule, FaultState
 from servo_fts.core.gainsets import load_gain_set
 from servo_fts.core.identify import fit_steady_state, identify_from_reported
 from servo_fts.core.metrics import compute_metrics
-from servo_fts.core.plant import PMSParams, PMSPlant
+from servo_fts.core.plant import ModelCoefficients, PMSParams, PMSPlant
 from servo_fts.core.scenario import Scenario
 from servo_fts.core.simulator import simulate
 
@@ -34,6 +34,12 @@ RETUNED = load_gain_set("retuned")
     ({"gains": {"nonsense": 1.0}}, "adftsmc2.nonsense"),
     ({"colour": "red"}, "colour"),
     ({"reference": [{"t": 0.0, "value": "fast"}]}, "reference"),
+    ({"reference": 4500.0}, "reference"),
+    ({"u_limit": 10.0}, "u_limit"),
+    ({"plant": {"u_max": 1.0}, "u_limit": 2.5}, "u_limit"),
+    ({"seed": -1}, "seed"),
+    ({"faults": {"sensor_stuck": "x"}}, "fault.sensor_stuck"),
+    ({"differentiator": {"bandwidth": -1.0}}, "differentiator.bandwidth"),
 ])
 def test_bad_scenario_input_is_refused_naming_the_field(data, field):
     with pytest.raises(ValueError) as info:
@@ -92,6 +98,12 @@ def test_switching_is_bumpless(old, new):
         us.append(out.u)
     jumps = np.abs(np.diff([u, *us]))
     assert jumps[0] < 0.05, jumps[:5]  # V: the first period after the switch continues from u_last
+    # ... and the fade leaves no step later either, beyond the new law's own switching
+    # (a signum law jumps by 2 beta/g between samples by design).
+    own = 0.0
+    if hasattr(RETUNED[new], "beta"):
+        own = 2 * RETUNED[new].beta / ModelCoefficients.from_params(PMSParams()).g
+    assert np.max(jumps) < 0.1 + own, np.max(jumps)
     assert abs(plant.speed_rpm - 1200.0) < 20.0
 
 
@@ -166,3 +178,37 @@ def test_reconfigure_changes_limit_and_estimator_bumplessly():
     assert c.config.u_limit == 2.0
     with pytest.raises(ValueError, match="dt"):
         c.reconfigure(replace(new, dt=2e-3), RETUNED["adftsmc2"])
+
+
+def test_default_gains_are_the_retuned_set():
+    for law in ("adftsmc2", "sta", "pi"):
+        assert Scenario.from_dict({"law": law}).gains == RETUNED[law]
+
+
+def test_off_grid_fault_time_is_applied_at_the_next_sample():
+    sc = Scenario.from_dict({"law": "pi", "duration": 1.0,
+                             "faults": {"events": [{"t": 0.5004, "name": "eta", "value": 1.0}]}})
+    res = simulate(sc)
+    assert res.eta[500] == 0.0 and res.eta[501] == 1.0 and res.eta[-1] == 1.0
+
+
+def test_metrics_of_a_step_at_t_greater_than_zero_and_a_record_starting_at_speed():
+    t = np.arange(0, 2.0, 1e-3)
+    r = np.where(t < 0.5, 500.0, 1000.0)
+    tau = 0.1
+    y = np.where(t < 0.5, 500.0, 1000.0 - 500.0 * np.exp(-(t - 0.5) / tau))
+    m = compute_metrics(t, r, y, np.ones_like(t))
+    assert m.step_time == pytest.approx(0.5)
+    assert m.rise_time == pytest.approx(tau * math.log(9), abs=2e-3)
+    assert m.settling_time == pytest.approx(tau * math.log(50), abs=2e-3)
+    flat = compute_metrics(t, np.full_like(t, 1000.0), np.full_like(t, 1000.0), np.ones_like(t))
+    assert flat.overshoot_pct == 0.0 and flat.settling_time == 0.0
+
+
+def test_adaptive_laws_need_the_regressor_their_gains_name():
+    from servo_fts.core.laws import make_law
+
+    law = make_law("adftsmc2", RETUNED["adftsmc2"], PMSParams())
+    assert law.regressor.psi == 0.0 and law.regressor.c2 < 0  # physical, as gains.regressor says
+    lit = make_law("adftsmc2", replace(RETUNED["adftsmc2"], regressor="literal"), PMSParams())
+    assert (lit.regressor.c1, lit.regressor.c2, lit.regressor.psi) == (1.0, 1.0, 1.0)

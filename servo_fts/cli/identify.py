@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -104,8 +105,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(json.dumps(result, indent=2))
     if args.out is not None:
+        plant_fields = {f.name for f in fields(PMSParams)}
+        doc = {"plant": {k: v for k, v in result.items() if k in plant_fields},
+               "fit": {k: v for k, v in result.items() if k not in plant_fields}}
         try:
-            args.out.write_text(yaml.safe_dump({"plant": result}, sort_keys=False))
+            args.out.write_text(yaml.safe_dump(doc, sort_keys=False))
         except OSError as exc:
             print(f"identify: cannot write {args.out}: {exc.strerror}", file=sys.stderr)
             return 2

@@ -24,7 +24,7 @@ from servo_fts.core.faults import FaultSchedule, FaultState
 from servo_fts.core.gainsets import GAIN_SETS, load_gain_set
 from servo_fts.core.laws import LAW_NAMES
 from servo_fts.core.metrics import Metrics, metrics_of
-from servo_fts.core.scenario import Reference, Scenario
+from servo_fts.core.scenario import Reference, RefEvent, Scenario
 from servo_fts.core.simulator import SimResult, simulate
 from servo_fts.core.thesis_results import CONCLUSIONS, REPORTED, Reported
 
@@ -77,6 +77,8 @@ def matrix(
     for eta in etas:
         if not (0.0 <= float(eta) <= 1.0):
             raise ValueError(f"etas: {eta!r} is outside [0, 1]")
+    for sp in setpoints:
+        RefEvent(0.0, float(sp))  # raises naming the limit
     return [
         RunSpec(gs, law, float(sp), float(eta), duration, rate_hz, seed)
         for gs in gain_sets for law in laws for sp in setpoints for eta in etas

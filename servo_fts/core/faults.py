@@ -45,8 +45,10 @@ class FaultState:
             raise ValueError(
                 f"fault.component_model: unknown model {self.component_model!r}, expected one of {COMPONENT_MODELS}"
             )
-        if self.sensor_stuck is not None and not math.isfinite(self.sensor_stuck):
-            raise ValueError(f"fault.sensor_stuck: must be finite or None, got {self.sensor_stuck!r}")
+        stuck = self.sensor_stuck
+        if stuck is not None and (isinstance(stuck, bool) or not isinstance(stuck, (int, float))
+                                  or not math.isfinite(stuck)):
+            raise ValueError(f"fault.sensor_stuck: must be a finite speed in rpm or None, got {stuck!r}")
 
 
 SCHEDULABLE = ("eta", "actuator_effectiveness", "actuator_bias", "sensor_gain", "sensor_bias", "sensor_stuck")

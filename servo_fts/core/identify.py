@@ -10,10 +10,13 @@ Method (reproducible, `identify --from reported`):
    least squares for (dz, K), with dz >= 0 (a negative fit means no measurable dead-zone:
    refit through the origin). d_k follows from K.
 2. J_t from the traditional SMC's chattering. With the printed gains (Table 5.1) the sign
-   law's switching term is +-beta/g with g proportional to 1/J, and in the sampled loop the
-   steady-state band of u grows monotonically with J. J_t is the value for which the
-   simulated 1 kHz loop gives the reported band width 0.6 V (0.8-1.4 V at 1200 rpm, §5.1.1),
-   found by bisection.
+   law's switching term is +-beta/g, g = K_amp K_t T_rpm / (L J), and at steady state the
+   sign flips every few samples, so the band of u is 2 beta/g wide (the simulated 1 kHz loop
+   gives the same width at any x2 estimator and at 10 kHz). The reported band 0.8-1.4 V at
+   1200 rpm (§5.1.1) then gives J = K_amp K_t T_rpm W / (2 beta L) in closed form; the
+   simulated band at that J is kept as a check (`band_width_fit`). The model gives the same
+   0.6 V band at every set point, so the thesis's wider 1800 rpm band (1.0-2.25 V) cannot be
+   matched by any J.
 3. d_magnet: the thesis gives the magnet only as eta in [0, 1]. Its largest voltage seen at
    eta = 1 is the top of the SMC band at 1800 rpm, 2.2 V (§5.2.6); d_magnet is the damping for
    which holding 1800 rpm at eta = 1 takes exactly that voltage, i.e. the strongest load the
@@ -22,7 +25,6 @@ Method (reproducible, `identify --from reported`):
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -69,9 +71,7 @@ def fit_steady_state(points: list[tuple[float, float]], params: PMSParams) -> tu
             dz, inv_k = float(dz_fit), float(inv_k_fit)
     if inv_k <= 0:
         raise ValueError("identify: steady-state points imply a non-positive gain")
-    K = 1.0 / inv_k
-    d_total = (params.K_amp * params.K_t * RPM_PER_RAD_S / K - params.K_t * params.K_b) / params.R
-    d_k = d_total - params.d_m
+    d_k = params.damping_for_dc_gain(1.0 / inv_k) - params.d_m
     if d_k < 0:
         raise ValueError(f"identify: the points imply negative load friction d_k = {d_k:.3g} N m s/rad")
     rms = float(np.sqrt(np.mean((u - (dz + w * inv_k)) ** 2)))
@@ -90,31 +90,19 @@ def smc_sign_band_width(params: PMSParams, setpoint: float = 1200.0) -> float:
     return metrics_of(res).band_width
 
 
-def fit_inertia(params: PMSParams, target_width: float, lo: float = 1e-5, hi: float = 2e-3,
-                iterations: int = 14) -> tuple[float, float]:
-    """(J_t, simulated width): bisection on J_t so that the SMC-sign band matches target_width."""
-    w_lo = smc_sign_band_width(replace(params, J_t=lo))
-    w_hi = smc_sign_band_width(replace(params, J_t=hi))
-    if not (w_lo <= target_width <= w_hi):
-        raise ValueError(
-            f"identify: band {target_width} V is outside [{w_lo:.3f}, {w_hi:.3f}] V for J_t in [{lo}, {hi}]"
-        )
-    for _ in range(iterations):
-        mid = math.sqrt(lo * hi)
-        if smc_sign_band_width(replace(params, J_t=mid)) < target_width:
-            lo = mid
-        else:
-            hi = mid
-    J_t = math.sqrt(lo * hi)
-    return J_t, smc_sign_band_width(replace(params, J_t=J_t))
+def inertia_from_band(params: PMSParams, band_width: float, beta: float) -> float:
+    """J_t (kg m^2) for which the sign law's switching term +-beta/g spans `band_width` volts."""
+    if not (band_width > 0 and beta > 0):
+        raise ValueError("identify: band width and beta must be positive")
+    J = params.K_amp * params.K_t * RPM_PER_RAD_S * band_width / (2.0 * beta * params.L)
+    if J <= params.J_m:
+        raise ValueError(f"identify: a {band_width} V band implies J = {J:.3g} kg m^2, below the rotor's J_m")
+    return J - params.J_m
 
 
 def magnet_for(params: PMSParams, speed_rpm: float, voltage: float) -> float:
     """d_magnet such that holding `speed_rpm` at eta = 1 takes `voltage` (V) at steady state."""
-    u_eff = voltage - params.dead_zone
-    K = speed_rpm / u_eff
-    d_total = (params.K_amp * params.K_t * RPM_PER_RAD_S / K - params.K_t * params.K_b) / params.R
-    d_mag = d_total - params.d_m - params.d_k
+    d_mag = params.damping_for_dc_gain(speed_rpm / (voltage - params.dead_zone)) - params.d_m - params.d_k
     if d_mag < 0:
         raise ValueError("identify: that voltage holds the speed without any magnet load")
     return d_mag
@@ -126,8 +114,11 @@ def identify_from_reported(base: PMSParams | None = None) -> Identification:
     d_k, dz, rms = fit_steady_state(points, base)
     p = replace(base, d_k=d_k, dead_zone=dz)
     lo, hi = REPORTED_SMC_SIGN_BAND_1200
-    J_t, width = fit_inertia(p, hi - lo)
+    from servo_fts.core.gainsets import load_gain_set
+
+    J_t = inertia_from_band(p, hi - lo, load_gain_set("thesis")["smc_sign"].beta)
     p = replace(p, J_t=J_t)
+    width = smc_sign_band_width(p)
     d_mag = magnet_for(p, 1800.0, REPORTED_MAX_VOLTAGE_ETA1_1800)
     p = replace(p, d_magnet=d_mag)
     return Identification(J_t, d_k, dz, d_mag, p.dc_gain_rpm_per_volt(), width, rms)

@@ -7,7 +7,7 @@ judged against the last change of the reference (`step_time`) and its final valu
 * rise_time: 10 % -> 90 % of the step (s).
 * settling_time: from the step until |y - r| stays within 2 % of the step for good (s).
 * overshoot_pct: peak above the set point, % of the step.
-* undershoot_pct: how far below the set point the response stays once past its first peak
+* undershoot_pct: the largest dip below the set point after the first peak, ripple included
   (for a response that never reaches the set point, its steady-state deficit), % of the step.
 * sse_rpm: |mean(y) - r| over the steady-state window (the last `ss_window` s).
 * speed_ss_low / speed_ss_high: the range y stays in over that window (the thesis's
@@ -17,7 +17,8 @@ judged against the last change of the reference (`step_time`) and its final valu
 * chattering_index: total variation of u per second over the window (V/s), which unlike the
   band also sees fast small switching.
 * iae: integral of |r - y| over the whole run (rpm s).
-* eta_convergence_time: from the fault onset (or t=0) until |eta_hat - eta| stays <= `eta_tol`.
+* eta_convergence_time: from the last change of the injected eta (for a ramp: its last step,
+  i.e. the ramp's end; without any change, t = 0) until |eta_hat - eta| stays <= `eta_tol`.
 """
 
 from __future__ import annotations
@@ -110,7 +111,8 @@ def compute_metrics(
     k0 = int(changes[-1]) + 1 if changes.size else 0
     t0 = float(t[k0])
     target = float(r[-1])
-    start = float(r[k0 - 1]) if k0 > 0 else (float(y[0]) if changes.size else 0.0)
+    # Without a reference change the "step" is from the speed the record starts at.
+    start = float(r[k0 - 1]) if k0 > 0 else float(y[0])
     step = target - start
     amp = abs(step) if abs(step) > 1e-9 else max(abs(target), 1.0)
     after = slice(k0, n)

@@ -75,6 +75,10 @@ class PMSParams:
         d = self.damping(eta)
         return self.K_amp * self.K_t * RPM_PER_RAD_S / (d * self.R + self.K_t * self.K_b)
 
+    def damping_for_dc_gain(self, gain_rpm_per_volt: float) -> float:
+        """The total viscous damping (N m s/rad) that gives this steady-state gain (the inverse)."""
+        return (self.K_amp * self.K_t * RPM_PER_RAD_S / gain_rpm_per_volt - self.K_t * self.K_b) / self.R
+
 
 @dataclass(frozen=True)
 class ModelCoefficients:
@@ -148,7 +152,7 @@ class PMSPlant:
             raise ValueError(f"dt: must be a positive finite number of seconds, got {dt!r}")
         self.params = params or PMSParams()
         self.dt = dt
-        self._cache: dict[FaultState, tuple[tuple[float, ...], tuple[float, ...]]] = {}
+        self._cache: dict[tuple[float, str], tuple[tuple[float, ...], tuple[float, ...]]] = {}
         self.faults = faults or FaultState()
         self.reset()
 
@@ -166,13 +170,14 @@ class PMSPlant:
     @faults.setter
     def faults(self, value: FaultState) -> None:
         self._faults = value
-        coeffs = self._cache.get(value)
+        key = (value.eta, value.component_model)  # all that (Ad, Bd) depend on
+        coeffs = self._cache.get(key)
         if coeffs is None:
-            if len(self._cache) > 256:  # a fault ramp makes a new state every sample
+            if len(self._cache) > 256:  # an eta ramp makes a new key every sample
                 self._cache.clear()
             Ad, Bd = discretize(self.params, value, self.dt)
             coeffs = (tuple(Ad.ravel().tolist()), tuple(Bd.ravel().tolist()))
-            self._cache[value] = coeffs
+            self._cache[key] = coeffs
         # Plain floats: at 1 kHz numpy's per-call overhead on 2x2 arrays would dominate.
         (self._a00, self._a01, self._a10, self._a11), (self._b00, self._b01, self._b10, self._b11) = coeffs
 

@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from servo_fts.core.plant import RPM_PER_RAD_S, PMSParams
+from servo_fts.core.plant import PMSParams
 
 _Y_SCALE = 1e-3  # rpm -> krpm: keeps a and b of similar size
 
@@ -37,9 +37,7 @@ def eta_from_dc_gain(p: PMSParams, gain_rpm_per_volt: float) -> float:
     """Invert `PMSParams.dc_gain_rpm_per_volt`: the eta that gives this steady-state gain."""
     if not (math.isfinite(gain_rpm_per_volt) and gain_rpm_per_volt > 0.0) or p.d_magnet <= 0.0:
         return math.nan
-    denom = p.K_amp * p.K_t * RPM_PER_RAD_S / gain_rpm_per_volt
-    d = (denom - p.K_t * p.K_b) / p.R
-    return (d - p.d_m - p.d_k) / p.d_magnet
+    return (p.damping_for_dc_gain(gain_rpm_per_volt) - p.d_m - p.d_k) / p.d_magnet
 
 
 def eta_from_pole(p: PMSParams, a: float, window_s: float) -> float:

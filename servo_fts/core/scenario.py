@@ -30,8 +30,8 @@ class RefEvent:
                 raise ValueError(f"reference[].{name}: expected a finite number, got {v!r}")
         if self.t < 0 or self.ramp_s < 0:
             raise ValueError("reference[].t and ramp_s: must be >= 0 s")
-        if abs(self.value) > 5000.0:
-            raise ValueError(f"reference[].value: {self.value} rpm is beyond the motor's 4050 rpm")
+        if abs(self.value) > 4050.0:
+            raise ValueError(f"reference[].value: {self.value} rpm is beyond the motor's 4050 rpm no-load maximum")
 
 
 @dataclass(frozen=True)
@@ -64,7 +64,7 @@ class Reference:
 @dataclass(frozen=True)
 class Scenario:
     law: str = "adftsmc2"
-    gains: Any = None  # the law's gains dataclass; None = the law's defaults
+    gains: Any = None  # the law's gains dataclass; None = config/gains_retuned.yaml's
     plant: PMSParams = PMSParams()
     sensor: SensorParams = SensorParams()
     reference: Reference = Reference()
@@ -79,7 +79,9 @@ class Scenario:
     def __post_init__(self) -> None:
         law_entry(self.law)  # raises with the field name
         if self.gains is None:
-            object.__setattr__(self, "gains", make_gains(self.law))
+            from servo_fts.core.gainsets import load_gain_set
+
+            object.__setattr__(self, "gains", load_gain_set("retuned")[self.law])
         elif not isinstance(self.gains, law_entry(self.law).gains):
             raise ValueError(f"gains: expected {law_entry(self.law).gains.__name__} for law {self.law!r}")
         _positive("duration", self.duration, "s")
@@ -89,6 +91,12 @@ class Scenario:
             raise ValueError(f"rate_hz: {self.rate_hz} Hz is above 1 MHz")
         if self.duration * self.rate_hz > 5e7:
             raise ValueError("duration: more than 5e7 samples; shorten the run or lower the rate")
+        if self.u_limit > self.plant.u_max:
+            raise ValueError(
+                f"u_limit: {self.u_limit} V exceeds the plant's input range plant.u_max = {self.plant.u_max} V"
+            )
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed: expected an integer >= 0, got {self.seed!r}")
 
     @property
     def dt(self) -> float:
@@ -158,9 +166,9 @@ def _dataclass_from(name: str, cls: type, values: Any) -> Any:
     try:
         return cls(**values)
     except ValueError as exc:
-        # Fault fields already carry their public name (fault.eta, ...).
+        # Fault and differentiator fields already carry their public name (fault.eta, ...).
         msg = str(exc)
-        raise ValueError(msg if msg.startswith("fault.") else f"{name}.{msg}") from None
+        raise ValueError(msg if msg.startswith(("fault.", f"{name}.")) else f"{name}.{msg}") from None
 
 
 def _reference_from(v: Any) -> Reference:

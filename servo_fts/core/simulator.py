@@ -8,6 +8,7 @@ same time series. The ROS `driver` node's sim backend steps the very same `PMSPl
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -61,15 +62,16 @@ def simulate(sc: Scenario) -> SimResult:
     t_a, r_a, y_a, w_a, u_a, ua_a = out["t"], out["r"], out["y"], out["speed"], out["u"], out["u_applied"]
     s_a, sd_a, ueq_a, usw_a = out["s"], out["s_dot"], out["u_eq"], out["u_sw"]
     eh_a, eta_a, x2_a = out["eta_hat"], out["eta"], out["x2"]
-    change_steps = {round(tc / dt) for tc in sc.faults.change_times()}
-    ramping = any(ev.ramp_s > 0 for ev in sc.faults.events)
+    # An event at t takes effect at the first sample at or after t (an off-grid time is not lost).
+    change_steps = {math.ceil(tc / dt - 1e-9) for tc in sc.faults.change_times()}
+    ramps = [(ev.t, ev.t + ev.ramp_s) for ev in sc.faults.events if ev.ramp_s > 0]
     ref = sc.reference
     ref_changes = not (len(ref.events) == 1 and ref.events[0].t == 0.0 and ref.events[0].ramp_s == 0.0)
     r = ref.value_at(0.0)
     step_ctrl = ctrl.step
     for k in range(n):
         t = k * dt
-        if k in change_steps or ramping:
+        if k in change_steps or (ramps and any(a <= t <= b + dt for a, b in ramps)):
             plant.faults = sc.faults.state_at(t)
         if ref_changes:
             r = ref.value_at(t)

@@ -26,7 +26,7 @@ def exact_first_order(u: float, a: float, b: float, dt: float) -> tuple[float, f
 class AdaptationOptions:
     """Options of the eta estimator common to both adaptive laws."""
 
-    Y: float = field(default=7e-7, metadata=spec("1/(rpm^2/s^2)", 0.0, 1e3, "adaptation gain Y (eq. 4.27/4.55)"))
+    Y: float = field(default=7e-7, metadata=spec("see law", 0.0, 1e3, "adaptation gain Y (eq. 4.27/4.55)"))
     regressor: str = "physical"
     projection: bool = True
     eta0: float = field(default=0.0, metadata=spec("1", 0.0, 1.0, "initial estimate eta_hat(0)"))

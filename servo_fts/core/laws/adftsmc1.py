@@ -28,6 +28,7 @@ from servo_fts.core.params import spec, validate_dataclass
 
 @dataclass(frozen=True)
 class ADFTSMC1Gains(AdaptationOptions):
+    Y: float = field(default=7e-7, metadata=spec("s^2/rpm^2", 0.0, 1e3, "adaptation gain Y (eq. 4.27)"))
     T: float = field(default=20.0, metadata=spec("1/s", 1e-3, 1e4, "surface slope T (eq. 4.4)"))
     H: float = field(default=0.01, metadata=spec("(rpm/s)/V", 1e-9, 1e9, "dynamic-surface weight H of u (eq. 4.4)"))
     p1: float = field(default=1e5, metadata=spec("1/s", 0.0, 1e9, "linear reaching rate p1 (eq. 4.7)"))
@@ -42,10 +43,10 @@ class ADFTSMC1(ControlLaw):
     name = "adftsmc1"
     has_estimator = True
 
-    def __init__(self, model, gains: ADFTSMC1Gains | None = None, u_limit: float = 2.5,
-                 regressor: FaultRegressor | None = None):
-        self.gains = gains or ADFTSMC1Gains()
-        self.regressor = regressor or FaultRegressor.literal()
+    def __init__(self, model, gains: ADFTSMC1Gains, u_limit: float, regressor: FaultRegressor):
+        # The regressor must be the one gains.regressor names, built for the plant (make_law does).
+        self.gains = gains
+        self.regressor = regressor
         super().__init__(model, u_limit)
 
     def reset(self) -> None:
@@ -73,10 +74,11 @@ class ADFTSMC1(ControlLaw):
         a = gn.p1 + g1 / gn.H
         b_eq = -(gn.p1 * (gn.T * e + e_dot) + gn.T * e_dot + self.model.f(x1, x2) + eta * phi) / gn.H
         b_sw = -gn.p2 * sg / gn.H
+        u_now = self.u  # s was built with it; the regressor must use the same sample
         u_next, frac = exact_first_order(self.u, a, b_eq + b_sw, dt)
         u_sw = b_sw / a * frac
         self.u = self._clip(u_next)
-        rate = project_eta(eta, gn.Y * s * (phi + reg.psi * self.u),
+        rate = project_eta(eta, gn.Y * s * (phi + reg.psi * u_now),
                            gn.projection, abs(self.u) >= self.u_limit)
         self._eta_hat = min(1.0, max(0.0, eta + rate * dt)) if gn.projection else eta + rate * dt
         s_dot = 0.0 if self._s_prev is None else (s - self._s_prev) / dt

@@ -32,6 +32,7 @@ from servo_fts.core.params import spec, validate_dataclass
 
 @dataclass(frozen=True)
 class ADFTSMC2Gains(AdaptationOptions):
+    Y: float = field(default=7e-7, metadata=spec("s/rpm^2", 0.0, 1e3, "adaptation gain Y (eq. 4.55)"))
     kp: float = field(default=30.0, metadata=spec("1/s", 0.0, 1e6, "surface proportional gain k_p (eq. 4.29)"))
     ki: float = field(default=1.0, metadata=spec("1/s^2", 0.0, 1e8, "surface integral gain k_i (eq. 4.29)"))
     kd: float = field(default=10.0, metadata=spec("1", 1e-6, 1e4, "surface derivative gain k_d (eq. 4.29)"))
@@ -48,10 +49,10 @@ class ADFTSMC2(ControlLaw):
     name = "adftsmc2"
     has_estimator = True
 
-    def __init__(self, model, gains: ADFTSMC2Gains | None = None, u_limit: float = 2.5,
-                 regressor: FaultRegressor | None = None):
-        self.gains = gains or ADFTSMC2Gains()
-        self.regressor = regressor or FaultRegressor.literal()
+    def __init__(self, model, gains: ADFTSMC2Gains, u_limit: float, regressor: FaultRegressor):
+        # The regressor must be the one gains.regressor names, built for the plant (make_law does).
+        self.gains = gains
+        self.regressor = regressor
         super().__init__(model, u_limit)
 
     def reset(self) -> None:
