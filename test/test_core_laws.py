@@ -161,7 +161,12 @@ def test_lyapunov_pid_sosmc_3_33():
     # the switching increment kd*beta*dt over the ~4 samples by which the measurement filter and the
     # derivative estimate delay it. Stated tolerance: V may rise by (4 kd beta dt)^2 / (2 kd).
     step = kd * RETUNED["pid_sosmc"].beta * 1e-3
-    _assert_nonincreasing(V, res.t, _sliding_start(res, res.s_dot, step), (4 * step) ** 2 / (2 * kd))
+    t_slide = _sliding_start(res, res.s_dot, step)
+    reach = (res.t >= 0.01) & (res.t <= t_slide)
+    rise = np.maximum.accumulate(V[reach][::-1])[::-1] - V[reach]
+    assert np.max(rise) <= 1e-3 * V[reach][0]  # reaching phase: V decreases
+    # sliding phase: V stays in the limit cycle's band
+    assert np.max(V[res.t > t_slide]) <= (4 * step) ** 2 / (2 * kd)
 
 
 @pytest.mark.parametrize("law", ["adftsmc1", "adftsmc2"])
