@@ -92,6 +92,7 @@ def recover(emu, be):
     assert samples[-1].ok, be.health()
     healthy(emu, be)
     assert be.health()["reconnects"] >= 1
+    assert be.health()["estop_latched"] == 0
 
 
 def link_breaking_fault(emu, be, set_fault, clear_fault, counter, what):
@@ -125,6 +126,9 @@ def test_corrupt_frames_persistent(rig):
     _, h = link_breaking_fault(emu, be, on, off, "crc_errors", "corrupt")
     # The bridge still heard us, so the host's ESTOP (not only the watchdog) stopped it.
     assert h["estops_sent"] >= 1 and emu.counts["estops"] >= 1
+    # ... and that link-loss ESTOP is the host's own safety action: it does not latch, the
+    # reconnect re-armed (recover() drove the PMS at U again).
+    assert be.health()["estop_latched"] == 0 and be.health()["estops_observed"] == 0
 
 
 def test_corrupt_frames_occasional_are_absorbed(rig):
@@ -297,3 +301,182 @@ def test_nonfinite_command_means_zero_volts(rig):
             break
     assert s.ok and s.applied_voltage == 0.0 and emu.u_pms == 0.0
     healthy(emu, be)
+
+
+# ---- e-stop latch (review item 1) --------------------------------------------------------------
+
+def wait_latched(be, seconds=1.0):
+    samples = drive(be, seconds, until=lambda s: be.health()["estop_latched"] == 1)
+    assert be.health()["estop_latched"] == 1, be.health()
+    return samples
+
+
+def assert_stays_disarmed(emu, be, seconds=0.5):
+    """The driver keeps commanding U, the bridge stays disarmed at 0 V, every sample says so."""
+    samples = drive(be, seconds, min_steps=100)
+    good = [s for s in samples if s.ok]
+    assert be.state == "up" and len(good) >= 0.5 * len(samples), be.health()
+    assert all(s.applied_voltage == 0.0 for s in good)
+    assert not emu.armed and emu.u_pms == 0.0
+    assert be.health()["estop_latched"] == 1
+    return samples
+
+
+def test_bridge_estop_survives_link_drop_and_reconnect(rig):
+    """Operator e-stop on the bridge, then a USB unplug/replug: the reconnect must not re-arm,
+    even though the button was released meanwhile; only arm() does."""
+    emu, be = rig
+    healthy(emu, be)
+    t = emu.mark("button")
+    emu.estop_button = True
+    wait_latched(be)
+    drive(be, 0.05)
+    assert_zero_within_bound(emu, t, "e-stop button")
+    assert "e-stop input" in be.health()["estop_reason"]
+    emu.vanish()
+    drive(be, 1.0, until=lambda s: be.state == "down")
+    assert be.state == "down"
+    emu.estop_button = False  # released while the host was away: no operator action on the host
+    emu.reappear()
+    samples = drive(be, 3.0, until=lambda s: s.ok)
+    assert samples[-1].ok and be.health()["reconnects"] >= 1, be.health()
+    assert_stays_disarmed(emu, be)
+    assert be.arm()
+    healthy(emu, be)
+    assert be.health()["estop_latched"] == 0
+
+
+def test_bridge_estop_pressed_while_host_away_is_seen_at_reconnect(rig):
+    """The button is pressed and released while the link is down (the host never saw it): the
+    bridge keeps ESTOP_INPUT across the new HELLO, the probation samples latch it, no ARM."""
+    emu, be = rig
+    healthy(emu, be)
+    emu.vanish()
+    drive(be, 1.0, until=lambda s: be.state == "down")
+    assert be.health()["estop_latched"] == 0  # the link loss itself does not latch
+    emu.estop_button = True
+    time.sleep(0.02)
+    emu.estop_button = False
+    emu.reappear()
+    drive(be, 3.0, until=lambda s: s.ok)
+    assert_stays_disarmed(emu, be)
+    assert "e-stop input" in be.health()["estop_reason"]
+    assert be.arm()
+    healthy(emu, be)
+
+
+def test_bridge_estop_held_through_reconnect_then_released(rig):
+    """Button held across a link drop: the link comes up (no flapping, no ARM storm) but stays
+    disarmed; releasing the button alone re-arms nothing; arm() while held is refused."""
+    emu, be = rig
+    healthy(emu, be)
+    emu.estop_button = True
+    wait_latched(be)
+    emu.vanish()
+    drive(be, 1.0, until=lambda s: be.state == "down")
+    emu.reappear()
+    drive(be, 3.0, until=lambda s: s.ok)
+    downs = be.health()["link_downs"]
+    assert_stays_disarmed(emu, be, 0.3)
+    assert not be.arm()  # NAK BAD_VALUE: held -> latched again, link stays up
+    h = be.health()
+    assert h["estop_latched"] == 1 and h["state"] == "up" and "NAK BAD_VALUE" in h["estop_reason"]
+    emu.estop_button = False
+    assert_stays_disarmed(emu, be, 0.5)  # > 2 reconnect intervals after the release: still 0 V
+    assert be.health()["link_downs"] == downs
+    assert be.arm()
+    healthy(emu, be)
+
+
+def test_arm_nak_on_reconnect_latches_instead_of_retrying(rig, monkeypatch):
+    """A bridge that refuses ARM (NAK BAD_VALUE, button held) without reporting the flag in its
+    status (a v1.0 bridge): the reconnect treats it as e-stop held, not as a link failure."""
+    emu, be = rig
+    healthy(emu, be)
+    monkeypatch.setattr(emu, "_estop_input", lambda now: emu._disarm(0, now))  # no status bits
+    emu.estop_button = True
+    emu.vanish()
+    drive(be, 1.0, until=lambda s: be.state == "down")
+    emu.reappear()
+    drive(be, 3.0, until=lambda s: s.ok)
+    assert be.state == "up", be.health()
+    attempts = be.health()["reconnect_attempts"]
+    assert_stays_disarmed(emu, be)
+    h = be.health()
+    assert "NAK BAD_VALUE" in h["estop_reason"] and h["reconnect_attempts"] == attempts
+    emu.estop_button = False
+    assert_stays_disarmed(emu, be, 0.4)
+    assert be.arm()
+    healthy(emu, be)
+
+
+def test_host_estop_survives_link_drop(rig):
+    emu, be = rig
+    healthy(emu, be)
+    be.estop()
+    t = emu.mark("estop")
+    emu.vanish()
+    drive(be, 1.0, until=lambda s: be.state == "down")
+    emu.reappear()
+    drive(be, 3.0, until=lambda s: s.ok)
+    assert_zero_within_bound(emu, t, "estop + replug")
+    assert_stays_disarmed(emu, be)
+    assert be.health()["estop_reason"] == "estop() requested"
+    assert be.arm()
+    healthy(emu, be)
+
+
+# ---- bad tacho samples (review item 2) ---------------------------------------------------------
+
+@pytest.mark.parametrize("faults", [["nan"], ["overrange"], ["nan", "overrange"]])
+def test_bad_tacho_sample_does_not_poison_the_filter(rig, faults):
+    emu, be = rig
+    healthy(emu, be)
+    before = drive(be, 0.05, min_steps=20)
+    v0 = before[-1].velocity
+    assert before[-1].ok and math.isfinite(v0)
+    emu.tacho_faults.extend(faults)
+    samples = drive(be, 0.2, min_steps=100)
+    h = be.health()
+    assert h["bad_samples"] == len(faults) and h["state"] == "up", h
+    bad = [i for i, s in enumerate(samples) if not s.ok]
+    assert len(bad) >= len(faults)
+    after = samples[bad[-1] + 1:]
+    assert len(after) >= 50 and all(s.ok and math.isfinite(s.velocity) for s in after), h
+    # the filter continued from where it was (no reset to 0, no NaN): a few ms of motor motion
+    assert after[0].velocity == pytest.approx(v0, rel=0.1, abs=2.0)
+    healthy(emu, be)
+
+
+# ---- HELLO_ACK validation (review item 3) ------------------------------------------------------
+
+@pytest.mark.parametrize(("field", "value"), [("u_limit_v", float("nan")), ("u_limit_v", float("inf")),
+                                            ("u_limit_v", 0.0), ("u_limit_v", -2.5),
+                                            ("heartbeat_timeout_ms", 0), ("sample_period_us", 0)])
+def test_bad_hello_ack_is_rejected(tmp_path, field, value):
+    emu = BridgeEmulator(EmulatorConfig(), link=str(tmp_path / "pms")).start()
+    emu.hello_override = {field: value}
+    be = SerialBackend(emu.path, reconnect_interval=0.05)
+    try:
+        samples = drive(be, 0.3)
+        # (a loaded box may add an unrelated failed attempt: wait for a rejection to be the last)
+        samples += drive(be, 2.0, until=lambda s: "HELLO_ACK rejected" in be.health()["last_error"])
+        h = be.health()
+        assert be.state == "down" and not any(s.ok for s in samples), h
+        assert "HELLO_ACK rejected" in h["last_error"] and field in h["last_error"], h
+        assert h["rejected_hellos"] >= 2 and h["bridge_id"] == ""  # retried, never trusted
+        assert not emu.armed and emu.u_pms == 0.0 and emu.counts["hellos"] >= 2
+        emu.hello_override = None  # a sane bridge: the session is accepted
+        recover(emu, be)
+    finally:
+        be.close()
+        emu.stop()
+
+
+def test_hello_ack_field_checks():
+    from servo_fts.hw import protocol as wire
+    from servo_fts.hw.backend import _bad_hello_fields
+    good = wire.HelloAck(1, 1, 0, 50, 1000, 2000, 2.5, "X")
+    assert _bad_hello_fields(good) == ""
+    assert "encoder_cpr" in _bad_hello_fields(wire.HelloAck(1, 1, 0, 50, 1000, -1, 2.5, "X"))
+    assert _bad_hello_fields(wire.HelloAck(1, 1, 0, 50, 1000, 0, 2.5, "X")) == ""  # no encoder

@@ -1,4 +1,4 @@
-// PMS DAQ bridge, protocol v1.0 (docs/serial.md), reference sketch for the Arduino Due.
+// PMS DAQ bridge, protocol v1.1 (docs/serial.md), reference sketch for the Arduino Due.
 //
 // *** UNTESTED ON HARDWARE. Not compiled in this repository's CI. ***
 // Read firmware/README.md (wiring, calibration, safety) before connecting it to a PMS.
@@ -6,8 +6,10 @@
 // What it does: every 1000 us it samples the tacho (ADC A0) and the encoder count; it answers
 // each valid request frame from the host with exactly one reply; it drives the PMS control
 // input through DAC0 + a level-shift stage (+-2.5 V) only while ARMED, and releases the output
-// relay (PMS input tied to 0 V) when DISARMED. It disarms on HELLO, on ESTOP, and when no valid
-// frame has arrived for HEARTBEAT_MS (the heartbeat watchdog). The SAM3X hardware watchdog
+// relay (PMS input tied to 0 V) when DISARMED. It disarms on HELLO, on ESTOP, on the e-stop
+// input (latched as S_ESTOP_INPUT until an accepted ARM, kept across HELLO; ARM is NAKed
+// BAD_VALUE while the input is held), and when no valid frame has arrived for HEARTBEAT_MS
+// (the heartbeat watchdog). The SAM3X hardware watchdog
 // resets the board (relay released at reset) if loop() ever stalls for WDT_MS.
 //
 // Board: Arduino Due (SAM3X8E, 3.3 V I/O, two 12-bit DACs, 12-bit ADC, native USB).
@@ -24,7 +26,7 @@
 #define LINK Serial
 #endif
 static const uint32_t BAUD = 921600;
-static const uint8_t PROTO_MAJOR = 1, PROTO_MINOR = 0;
+static const uint8_t PROTO_MAJOR = 1, PROTO_MINOR = 1;
 static const uint16_t HEARTBEAT_MS = 50;
 static const uint32_t SAMPLE_PERIOD_US = 1000;
 static const uint32_t WDT_MS = 100;
@@ -57,7 +59,7 @@ enum : uint8_t {
 };
 enum : uint16_t {
   S_ARMED = 1 << 0, S_ESTOP = 1 << 1, S_HB_TIMEOUT = 1 << 2, S_CLAMPED = 1 << 3,
-  S_ENCODER = 1 << 4, S_LOCKSTEP = 1 << 5, S_ADC_OVERRANGE = 1 << 6
+  S_ENCODER = 1 << 4, S_LOCKSTEP = 1 << 5, S_ADC_OVERRANGE = 1 << 6, S_ESTOP_INPUT = 1 << 7
 };
 enum : uint8_t { NAK_UNKNOWN_TYPE = 1, NAK_BAD_LENGTH = 2, NAK_VERSION = 3, NAK_NO_SESSION = 4, NAK_BAD_VALUE = 5 };
 static const int32_t NO_ENCODER = INT32_MIN;
@@ -122,7 +124,7 @@ static void disarm(uint16_t why) {
 static void arm() {
   commandV = 0.0f;
   writeOutput(0.0f);
-  flags &= ~(S_ESTOP | S_HB_TIMEOUT);
+  flags &= ~(S_ESTOP | S_ESTOP_INPUT | S_HB_TIMEOUT);
   armed = true;
   digitalWrite(PIN_RELAY, HIGH);
 }
@@ -177,6 +179,11 @@ static void handle(uint8_t type, uint8_t seq, const uint8_t* pl) {
   switch (type) {
     case T_HELLO:
       disarm(0);
+      // A new session forgets the host's own ESTOP (the host sends one on every link loss) but
+      // not the e-stop input: S_ESTOP_INPUT (and with it S_ESTOP) stays until an accepted ARM,
+      // so the host sees an operator stop that happened while it was away.
+      flags &= ~S_ESTOP;
+      if (flags & S_ESTOP_INPUT) flags |= S_ESTOP;
       if (pl[0] != PROTO_MAJOR) { session = false; sendNak(seq, NAK_VERSION, type); return; }
       session = true;
       sendHelloAck(seq);
@@ -277,7 +284,10 @@ void loop() {
     sampleTimeUs = now;
   }
   if (armed && (millis() - lastRxMs) > HEARTBEAT_MS) disarm(S_HB_TIMEOUT);
-  if (armed && digitalRead(PIN_ESTOP_IN) == LOW) disarm(S_ESTOP);
+  // e-stop input: latched even while disarmed (a press during a link outage must be reported)
+  if (digitalRead(PIN_ESTOP_IN) == LOW) {
+    if (armed) disarm(S_ESTOP | S_ESTOP_INPUT); else flags |= S_ESTOP | S_ESTOP_INPUT;
+  }
   while (LINK.available()) {
     if (rxLen == sizeof(rxBuf)) {  // a full buffer always holds a complete frame (max 38 bytes)
       decode();

@@ -23,6 +23,14 @@ Link supervision and the time to 0 V (defaults in parentheses; docs/serial.md de
 * the bridge zeroes its output and disarms when it receives no valid frame for its heartbeat
   timeout (50 ms, announced in HELLO_ACK), which covers everything the host cannot do.
 
+E-stop latch (host side, survives reconnects; only an explicit `arm()` clears it): set by
+`estop()`, by any SAMPLE with the ESTOP or ESTOP_INPUT status bit (including the probation
+samples of a reconnect) and by an ARM NAKed BAD_VALUE (the bridge's e-stop input is held).
+While latched, steps only read (HEARTBEAT) and nothing is armed automatically. The ESTOP the
+host sends itself on link loss does not latch (a new HELLO clears that flag on the bridge);
+automatic re-arming (`auto_arm`) happens only after a link reconnect or a heartbeat-timeout
+disarm (HB_TIMEOUT), never after an e-stop.
+
 So with the defaults the PMS input is at 0 V at most 30 ms + 2 x 10 ms + dt + 1 ms = 52 ms after
 a fault when the bridge can still hear the host (it obeys the ESTOP), and at most 50 ms + 1 bridge
 period = 51 ms after the last frame it received when it cannot (host crash, unplugged cable,
@@ -53,6 +61,21 @@ def _name(enum, value: int) -> str:
         return enum(value).name
     except ValueError:
         return f"{value:#04x}"
+
+
+def _bad_hello_fields(ack: wire.HelloAck) -> str:
+    """Why a HELLO_ACK cannot be trusted ('' if it can): these values size the output clamp,
+    the safety bound and the position scale."""
+    bad = []
+    if not (math.isfinite(ack.u_limit_v) and ack.u_limit_v > 0):
+        bad.append(f"u_limit_v={ack.u_limit_v!r}")
+    if not ack.heartbeat_timeout_ms > 0:
+        bad.append(f"heartbeat_timeout_ms={ack.heartbeat_timeout_ms}")
+    if not ack.sample_period_us > 0:
+        bad.append(f"sample_period_us={ack.sample_period_us}")
+    if not ack.encoder_cpr >= 0:
+        bad.append(f"encoder_cpr={ack.encoder_cpr}")
+    return ", ".join(bad)
 
 
 class LinkError(Exception):
@@ -96,12 +119,14 @@ class SerialBackend:
         self._seq = 0
         self.state = "down"
         self.hello: wire.HelloAck | None = None
-        self._estop_latched = False  # estop() from the user: hold 0 V until arm()
+        self._estop_latched = False  # an e-stop was requested or observed: hold 0 V until arm()
+        self.estop_reason = ""
         self._ever_connected = False
         self._t_offset = 0.0  # s added to the bridge clock (continuity across bridges)
         self._t_last_raw: int | None = None
         self._t_unwrapped = 0  # us
         self._filter_init = True
+        self._t_filter_us = 0  # bridge time (unwrapped us) of the last filter update
         self._last_t = 0.0
         self._last_wall = time.monotonic()
         self._last_attempt = -math.inf
@@ -109,7 +134,9 @@ class SerialBackend:
         self._prev_status = 0
         self.c = {k: 0 for k in ("frames_tx", "timeouts", "stale_replies", "short_reads", "naks", "failed_steps",
                                  "link_downs", "reconnects", "reconnect_attempts", "bridge_timeouts",
-                                 "estops_sent", "serial_errors", "retries", "rearms")}
+                                 "estops_sent", "serial_errors", "retries", "rearms", "bad_samples",
+                                 "estops_observed", "rejected_hellos")}
+        self._last_nak: int | None = None  # NAK code of the last exchange (None: no NAK)
         self._bridge_rx_errors = 0
         self._rtt_last = NAN
         self._rtt_max = 0.0
@@ -141,12 +168,17 @@ class SerialBackend:
             msg = self._request(wire.MsgType.HEARTBEAT, None)
         else:
             msg = self._request(wire.MsgType.SET_VOLTAGE, wire.SetVoltage(self._to_bridge(u)))
-            if (msg is not None and self.auto_arm and not msg.status & wire.Status.ARMED
-                    and not msg.status & wire.Status.ESTOP):
+            if msg is not None:
+                self._observe_estop(msg)
+            if (msg is not None and self.auto_arm and not self._estop_latched
+                    and not msg.status & wire.Status.ARMED and msg.status & wire.Status.HB_TIMEOUT):
                 # Disarmed by the bridge's watchdog (host paused > heartbeat): re-arm, re-send.
                 self._track_status(msg)
                 self.c["rearms"] += 1
-                if self._request(wire.MsgType.ARM, None) is not None:
+                armed = self._request(wire.MsgType.ARM, None)
+                if armed is None:
+                    self._check_arm_refused()
+                elif not self._observe_estop(armed):
                     msg = self._request(wire.MsgType.SET_VOLTAGE, wire.SetVoltage(self._to_bridge(u)))
         if self.state != "up":
             return self._down_sample()
@@ -180,14 +212,26 @@ class SerialBackend:
     # ---- extras for the driver ---------------------------------------------------------------
     def estop(self) -> None:
         """Latch 0 V: ESTOP to the bridge now; steps only read until `arm()`."""
-        self._estop_latched = True
+        self._latch("estop() requested")
         if self.state == "up":
             self._request(wire.MsgType.ESTOP, None)
             self.c["estops_sent"] += 1
 
     def arm(self) -> bool:
+        """The operator's action: clear the e-stop latch and ARM the bridge. True when the bridge
+        reports ARMED. Refused (False, latched again) while the bridge's e-stop input is held.
+        While the link is down it only clears the latch: the next reconnect arms (if auto_arm)."""
         self._estop_latched = False
-        return self.state == "up" and self._request(wire.MsgType.ARM, None) is not None
+        self.estop_reason = ""
+        if self.state != "up":
+            return False
+        msg = self._request(wire.MsgType.ARM, None)
+        if msg is None:
+            self._check_arm_refused()
+            return False
+        self._observe_estop(msg)
+        self._track_status(msg)
+        return bool(msg.status & wire.Status.ARMED) and not self._estop_latched
 
     def health(self) -> dict[str, float | int | str]:
         d: dict[str, float | int | str] = {"state": self.state, "port": self.port, "baud": self.baud}
@@ -201,6 +245,7 @@ class SerialBackend:
         d["time_down_s"] = (time.monotonic() - self._t_down) if self.state != "up" else 0.0
         d["last_error"] = self.last_error
         d["estop_latched"] = int(self._estop_latched)
+        d["estop_reason"] = self.estop_reason
         d["eta_ignored"] = float(self.faults.eta)
         h = self.hello
         d["bridge_id"] = h.bridge_id if h else ""
@@ -237,31 +282,66 @@ class SerialBackend:
         raw = 1000.0 * m.tacho_v / self.tacho_v_per_krpm
         raw = f.sensor_stuck if f.sensor_stuck is not None else f.sensor_gain * raw + f.sensor_bias
         s = self._sensor
-        if self._filter_init:
+        bad = (not math.isfinite(m.tacho_v) or not math.isfinite(raw)
+               or bool(m.status & wire.Status.ADC_OVERRANGE))
+        if bad:
+            # A NaN or railed reading must not enter the filter (it would stay poisoned): keep the
+            # filter state, report this sample not ok; the next good one continues from it.
+            self.c["bad_samples"] += 1
+        elif self._filter_init:
             self._filter_init = False
-            if self._ever_connected and math.isfinite(raw):
+            if self._ever_connected:
                 s.reset(raw)  # reconnect: start where the motor is, no filter transient
             else:
                 s.filter(raw)  # first sample ever: as SimBackend (filter starts at 0)
             self._ever_connected = True
-        elif dt_us:
-            if abs(dt_us * 1e-6 - self.dt) < 1e-9:
+            self._t_filter_us = self._t_unwrapped
+        else:
+            dtf_us = self._t_unwrapped - self._t_filter_us  # includes skipped bad samples
+            self._t_filter_us = self._t_unwrapped
+            if not dtf_us:
+                pass  # no new sample
+            elif abs(dtf_us * 1e-6 - self.dt) < 1e-9:
                 s.filter(raw)
             elif self._w_filter > 0:
-                s.filtered += (1.0 - math.exp(-self._w_filter * dt_us * 1e-6)) * (raw - s.filtered)
+                s.filtered += (1.0 - math.exp(-self._w_filter * dtf_us * 1e-6)) * (raw - s.filtered)
             else:
                 s.filtered = raw
-        velocity = s.filtered / RPM_PER_RAD_S
+        velocity = NAN if bad or self._filter_init else s.filtered / RPM_PER_RAD_S
         h = self.hello
         if m.status & wire.Status.ENCODER and m.enc_counts != wire.NO_ENCODER and h and h.encoder_cpr > 0:
             position = 2.0 * math.pi * m.enc_counts / h.encoder_cpr
         else:
             position = NAN
         applied = self.amp_gain * m.u_out_v + self.offset_v if m.status & wire.Status.ARMED else 0.0
+        self._observe_estop(m)
         self._track_status(m)
         self._last_t = t
-        ok = math.isfinite(velocity) and not m.status & wire.Status.ADC_OVERRANGE
+        ok = not bad and math.isfinite(velocity)
         return Sample(t, position, velocity, applied, ok)
+
+    # ---- e-stop latch ------------------------------------------------------------------------
+    def _latch(self, reason: str) -> None:
+        if not self._estop_latched:
+            self.estop_reason = reason
+        self._estop_latched = True
+
+    def _observe_estop(self, m: wire.SampleMsg) -> bool:
+        """Latch when the bridge reports an e-stop (ESTOP or its e-stop input). True if it does."""
+        hit = m.status & (wire.Status.ESTOP | wire.Status.ESTOP_INPUT)
+        if hit:
+            if not self._estop_latched:
+                self.c["estops_observed"] += 1
+            src = "e-stop input" if hit & wire.Status.ESTOP_INPUT else "ESTOP"
+            self._latch(f"bridge reports {src} (status {m.status:#06x})")
+        return bool(hit)
+
+    def _check_arm_refused(self) -> bool:
+        """After an ARM without SAMPLE: a NAK BAD_VALUE means the e-stop input is held -> latch."""
+        if self._last_nak == wire.NakCode.BAD_VALUE:
+            self._latch("ARM refused by the bridge (NAK BAD_VALUE: e-stop input held)")
+            return True
+        return False
 
     def _track_status(self, m: wire.SampleMsg) -> None:
         new = m.status & ~self._prev_status
@@ -303,6 +383,7 @@ class SerialBackend:
         if seq is None:
             seq = self._next_seq()
         frame = wire.encode(mtype, seq, msg)
+        self._last_nak = None
         t0 = time.perf_counter()
         try:
             ser.write(frame)
@@ -328,6 +409,7 @@ class SerialBackend:
                         nak = f.message()
                         code, req = _name(wire.NakCode, nak.code), _name(wire.MsgType, nak.request_type)
                         self.last_error = f"NAK {code} for {req}"
+                        self._last_nak = nak.code
                         if nak.code == wire.NakCode.NO_SESSION:
                             raise LinkError("bridge has no session (it restarted): " + self.last_error)
                         return None
@@ -410,16 +492,28 @@ class SerialBackend:
                 raise LinkError(self.last_error or "no HELLO_ACK")
             if ack.major != wire.PROTOCOL_MAJOR:
                 raise LinkError(f"bridge speaks protocol {ack.major}.{ack.minor}, need {wire.PROTOCOL_MAJOR}.x")
+            bad = _bad_hello_fields(ack)
+            if bad:
+                self.c["rejected_hellos"] += 1
+                raise LinkError(f"HELLO_ACK rejected ({bad}): session refused, bridge left disarmed")
             self.hello = ack
             # Probation: a marginal link must answer like a healthy one before the motor is armed
-            # again, or the link would flap between up and down with voltage pulses.
+            # again, or the link would flap between up and down with voltage pulses. An e-stop the
+            # bridge reports here (its input was pressed while we were away) latches.
             for _ in range(self.probation):
-                if self._exchange(wire.MsgType.HEARTBEAT, None, wire.MsgType.SAMPLE, self.reply_timeout) is None:
+                probe = self._exchange(wire.MsgType.HEARTBEAT, None, wire.MsgType.SAMPLE, self.reply_timeout)
+                if probe is None:
                     raise LinkError("probation: " + (self.last_error or "no reply"))
-            mtype = wire.MsgType.HEARTBEAT if (self._estop_latched or not self.auto_arm) else wire.MsgType.ARM
-            first = self._exchange(mtype, None, wire.MsgType.SAMPLE, self.hello_timeout)
-            if first is None:
-                raise LinkError(self.last_error or "no reply to ARM")
+                self._observe_estop(probe)
+            first = None
+            if self.auto_arm and not self._estop_latched:
+                first = self._exchange(wire.MsgType.ARM, None, wire.MsgType.SAMPLE, self.hello_timeout)
+                if first is None and not self._check_arm_refused():
+                    raise LinkError(self.last_error or "no reply to ARM")
+            if first is None:  # not arming (latched, refused, or auto_arm off): read only
+                first = self._exchange(wire.MsgType.HEARTBEAT, None, wire.MsgType.SAMPLE, self.hello_timeout)
+                if first is None:
+                    raise LinkError(self.last_error or "no reply to HEARTBEAT")
         except LinkError as exc:
             self.last_error = str(exc)
             self.state = "down"
@@ -430,6 +524,7 @@ class SerialBackend:
             self._t_offset = self._last_t + (time.monotonic() - self._last_wall)
         self._t_last_raw = None
         self._filter_init = True
+        self._t_filter_us = 0
         self._consecutive = 0
         self.state = "up"
         self._last = self._convert(first)

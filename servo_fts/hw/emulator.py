@@ -20,6 +20,11 @@ stuck UART),
 `stop_answering` (the comms path hangs: input ignored, nothing sent, watchdog still runs),
 `mute` (input processed, nothing sent: a broken TX line), and `vanish()` / `reappear()` (the
 pty is closed and the --link symlink removed, then a new pty is linked: a USB unplug/replug).
+Bridge-side switches: `estop_button` (the physical e-stop input, True = held: disarms and
+latches ESTOP + ESTOP_INPUT, ARM is NAKed BAD_VALUE while held), `tacho_faults` (a deque of
+"nan" / "overrange", each consumed by the next SAMPLE sent: a NaN tacho reading, or the ADC at
+its rail with ADC_OVERRANGE), and `hello_override` (dict of HelloAck fields replaced in the
+next HELLO_ACKs, e.g. {"u_limit_v": float("nan")}: a bridge with a bad configuration).
 From the command line, SIGUSR1 toggles stop_answering and SIGUSR2 vanishes for --vanish-s.
 """
 
@@ -28,6 +33,7 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
+import dataclasses
 import math
 import os
 import queue
@@ -92,6 +98,9 @@ class BridgeEmulator:
         self.babble = False
         self.stop_answering = False
         self.mute = False
+        self.estop_button = False
+        self.tacho_faults: collections.deque[str] = collections.deque()
+        self.hello_override: dict | None = None
         # bookkeeping for tests
         # (monotonic time, V at the PMS input) at every change; bounded for long CLI runs
         self.history: collections.deque[tuple[float, float]] = collections.deque([(time.monotonic(), 0.0)],
@@ -209,6 +218,13 @@ class BridgeEmulator:
         self.flags |= flag
         self._set_output(0.0, now)
 
+    def _estop_input(self, now: float) -> None:
+        """The e-stop input is active: latched even while disarmed (as the firmware does)."""
+        if self.armed:
+            self._disarm(wire.Status.ESTOP | wire.Status.ESTOP_INPUT, now)
+        else:
+            self.flags |= wire.Status.ESTOP | wire.Status.ESTOP_INPUT
+
     def _advance(self) -> None:
         self.plant.step(self.u_pms)
         self.k += 1
@@ -230,6 +246,13 @@ class BridgeEmulator:
         if c.lockstep:
             status |= wire.Status.LOCKSTEP
         tacho_v = self._raw_rpm * c.tacho_v_per_krpm / 1000.0
+        if self.tacho_faults:
+            fault = self.tacho_faults.popleft()
+            if fault == "nan":
+                tacho_v = math.nan
+            elif fault == "overrange":
+                status |= wire.Status.ADC_OVERRANGE
+                tacho_v = 15.0  # the ADC rail, in tacho volts (reference network: ~ +15 V)
         rx_err = self.decoder.crc_errors + self.decoder.bad_headers
         return wire.SampleMsg(self.k * c.period_us, tacho_v, enc, self.command_v, int(status), rx_err)
 
@@ -259,6 +282,13 @@ class BridgeEmulator:
                 caps |= wire.Capability.LOCKSTEP
             ack = wire.HelloAck(wire.PROTOCOL_MAJOR, wire.PROTOCOL_MINOR, int(caps), c.heartbeat_ms, c.period_us,
                                 c.encoder_cpr, c.u_limit_v, BRIDGE_ID)
+            if self.hello_override:
+                ack = dataclasses.replace(ack, **self.hello_override)
+            # A new session forgets the host's own ESTOP (sent on every link loss), not the
+            # e-stop input: ESTOP_INPUT (and ESTOP with it) stays until an accepted ARM.
+            self.flags &= ~wire.Status.ESTOP
+            if self.flags & wire.Status.ESTOP_INPUT:
+                self.flags |= wire.Status.ESTOP
             return wire.encode(T.HELLO_ACK, f.seq, ack)
         if f.type == T.ESTOP:
             self.counts["estops"] += 1
@@ -268,8 +298,11 @@ class BridgeEmulator:
         elif f.type == T.ARM:
             if not self.session:
                 return nak(wire.NakCode.NO_SESSION)
+            if self.estop_button:  # button held: refuse, as the firmware does
+                self._estop_input(now)
+                return nak(wire.NakCode.BAD_VALUE)
             self.armed = True
-            self.flags &= ~(wire.Status.ESTOP | wire.Status.HB_TIMEOUT)
+            self.flags &= ~(wire.Status.ESTOP | wire.Status.ESTOP_INPUT | wire.Status.HB_TIMEOUT)
         elif f.type == T.SET_VOLTAGE:
             if not self.session:
                 return nak(wire.NakCode.NO_SESSION)
@@ -390,6 +423,8 @@ class BridgeEmulator:
                         behind += 1
                     if now >= next_tick:  # far behind (suspended): drop the backlog, stay real time
                         next_tick = now + self.dt
+                if self.estop_button:
+                    self._estop_input(now)
                 if self.armed and now - self.last_rx > hb:
                     self.counts["hb_timeouts"] += 1
                     self._disarm(wire.Status.HB_TIMEOUT, now)

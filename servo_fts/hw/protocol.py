@@ -1,4 +1,4 @@
-"""PMS bridge wire protocol, version 1.0 (the normative text is docs/serial.md).
+"""PMS bridge wire protocol, version 1.1 (the normative text is docs/serial.md).
 
 One frame on the wire::
 
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 
 PROTOCOL_MAJOR = 1
-PROTOCOL_MINOR = 0
+PROTOCOL_MINOR = 1
 SOF = 0xA5
 HEADER_LEN = 4  # SOF, LEN, TYPE, SEQ
 CRC_LEN = 2
@@ -42,7 +42,8 @@ class MsgType(IntEnum):
     HEARTBEAT = 0x02  # keep-alive / read: answered with SAMPLE, output unchanged
     SET_VOLTAGE = 0x03  # set the output (only acted on while ARMED), answered with SAMPLE
     ESTOP = 0x04  # output 0 V now and latch DISARMED (+ESTOP flag), answered with SAMPLE
-    ARM = 0x05  # leave DISARMED (clears ESTOP/HB_TIMEOUT flags), answered with SAMPLE
+    ARM = 0x05  # leave DISARMED (clears ESTOP/ESTOP_INPUT/HB_TIMEOUT), answered with SAMPLE;
+    #             NAK BAD_VALUE while the bridge's e-stop input is active (button held)
     # bridge -> host
     HELLO_ACK = 0x81
     SAMPLE = 0x82
@@ -51,12 +52,14 @@ class MsgType(IntEnum):
 
 class Status(IntFlag):
     ARMED = 1 << 0  # output follows SET_VOLTAGE; otherwise it is held at 0 V
-    ESTOP = 1 << 1  # disarmed by ESTOP (latched until ARM)
+    ESTOP = 1 << 1  # disarmed by ESTOP or the e-stop input (latched until ARM; HELLO clears it)
     HB_TIMEOUT = 1 << 2  # disarmed by the heartbeat watchdog (latched until ARM)
     CLAMPED = 1 << 3  # the last SET_VOLTAGE was outside +-u_limit and was clamped
     ENCODER = 1 << 4  # enc_counts is valid
     LOCKSTEP = 1 << 5  # emulator only: the plant advances one sample per SET_VOLTAGE
     ADC_OVERRANGE = 1 << 6  # the tacho ADC is at a rail; tacho_v is not trustworthy
+    ESTOP_INPUT = 1 << 7  # (v1.1) the bridge's own e-stop input was active: latched until an
+    #                       accepted ARM, survives HELLO (an operator stop, not a host one)
 
 
 class NakCode(IntEnum):
@@ -64,7 +67,7 @@ class NakCode(IntEnum):
     BAD_LENGTH = 2
     VERSION = 3  # HELLO with a different major version
     NO_SESSION = 4  # SET_VOLTAGE/ARM before HELLO
-    BAD_VALUE = 5  # non-finite voltage (the output is set to 0 V)
+    BAD_VALUE = 5  # non-finite voltage (the output is set to 0 V); ARM while the e-stop input is active
 
 
 class Capability(IntFlag):
