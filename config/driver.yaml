@@ -7,6 +7,7 @@ driver:
     lockstep: false         # true: one step per received voltage_command, publish /clock
     seed: 0                 # sim tacho noise seed
     lockstep_republish_s: 0.2   # s, lock-step: re-publish the last measurement while idle
+    command_timeout: 0.1        # s, real time: no voltage_command for longer -> 0 V and ERROR, (0, 10]
     diagnostics_period_s: 1.0   # s
     plant:                  # PMSParams (servo_fts/core/plant.py); defaults shown
       J_m: 1.4e-5

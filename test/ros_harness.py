@@ -395,52 +395,45 @@ class InProcessDriver:
     """Plays the driver from the test process, in strict lock-step with a real controller process.
 
     Each `step()` publishes the backend's measurement on joint_states, waits for the controller's
-    voltage_command answer, and steps the backend with it. Nothing can be lost or reordered,
-    so every consecutive period is observed (what a recorder on a busy machine cannot promise).
-    Retries (re-publish) after `retry_s` without an answer; the controller ignores a repeated
-    stamp, so a retry never double-steps.
+    answer to *that* sample, and steps the backend with it. The answer is recognised on
+    controller_signals, which the controller publishes once per answered sample (its `u` is the
+    voltage_command it published with it): the n-th signals message answers the n-th sample. A
+    voltage_command alone (e.g. the watchdog's timer 0 V) is never taken for an answer. Nothing can
+    be lost or reordered, so every consecutive period is observed (what a recorder on a busy machine
+    cannot promise). Retries (re-publish) after `retry_s` without an answer; the controller ignores
+    a repeated stamp, so a retry never double-steps (a second answer would fail the run).
     """
 
     def __init__(self, client: RosClient, backend: Any = None, joint_states: str = "/joint_states",
-                 command: str = "/voltage_command", signals: bool = False):
-        import threading as _th
-
+                 command: str = "/voltage_command", signals: bool = False,
+                 signals_topic: str = "/controller_signals"):
         from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64
+        from std_msgs.msg import Float64, Float64MultiArray
 
         from servo_fts.backends import SimBackend
+        from servo_fts.nodes.msgs import SIGNAL_QOS
 
         self.client = client
         self.backend = backend or SimBackend()
         self._JointState = JointState
-        self._event = _th.Event()
-        self._u: float | None = None
-        self.commands = client.subscribe(command, Float64, transform=self._on_command)
-        self._sig_event = _th.Event()
-        self._sig: Any = None
-        self.signals: list[dict[str, float]] | None = None
-        if signals:
-            from std_msgs.msg import Float64MultiArray
-
-            from servo_fts.nodes.msgs import SIGNAL_QOS
-
-            self.signals = []
-            client.subscribe("/controller_signals", Float64MultiArray, SIGNAL_QOS, transform=self._on_signals)
+        self._cond = threading.Condition()
+        self._answers: list[dict[str, float]] = []  # every controller_signals message, in order
+        self.commands = client.subscribe(command, Float64, transform=lambda m: float(m.data))
+        self.signals: list[dict[str, float]] | None = [] if signals else None
+        self._signals_topic = signals_topic
+        client.node.create_subscription(Float64MultiArray, signals_topic, self._on_signals, SIGNAL_QOS)
         self._pub = client.node.create_publisher(JointState, joint_states, 10)
         self.sample = self.backend.read()
+        self.samples = 0  # distinct samples published (= answers expected)
+        self.extra_answers = 0  # answers to re-published copies of a sample already answered (dropped)
         self.trace: list[tuple[float, float, float]] = []  # (t of measurement, y rpm, u answered)
 
-    def _on_command(self, msg: Any) -> float:
-        self._u = float(msg.data)
-        self._event.set()
-        return self._u
-
-    def _on_signals(self, msg: Any) -> Any:
+    def _on_signals(self, msg: Any) -> None:
         from servo_fts.nodes.msgs import signals_dict
 
-        self._sig = signals_dict(msg)
-        self._sig_event.set()
-        return self._sig
+        with self._cond:
+            self._answers.append(signals_dict(msg))
+            self._cond.notify_all()
 
     def measurement(self, velocity: float | None = None) -> Any:
         from servo_fts.nodes.msgs import JOINT_NAME, stamp
@@ -454,27 +447,42 @@ class InProcessDriver:
 
     def wait_connected(self, timeout: float = 20.0) -> None:
         self.client.wait_for(lambda: self._pub.get_subscription_count() > 0
-                             and self.commands_pub_count() > 0, timeout, "controller to connect")
+                             and self.commands_pub_count() > 0
+                             and self.client.node.count_publishers(self._signals_topic) > 0,
+                             timeout, "controller to connect")
 
     def commands_pub_count(self) -> int:
         return self.client.node.count_publishers("/voltage_command")
 
     def step(self, velocity: float | None = None, timeout: float = 10.0, retry_s: float = 0.5) -> float:
-        """One period: publish (optionally a forged velocity, rad/s), await u, step the backend with it."""
+        """One period: publish (optionally a forged velocity, rad/s), await its answer, step the backend with it."""
         msg = self.measurement(velocity)
-        self._event.clear()
-        self._sig_event.clear()
+        retries = 0
+        with self._cond:
+            # Answers beyond one per sample so far can only answer an earlier (re-published) sample.
+            self.extra_answers += len(self._answers) - self.samples
+            del self._answers[self.samples:]
+        self.samples += 1
+        k = self.samples  # this sample is answered by the k-th signals message
         deadline = time.monotonic() + timeout
         self._pub.publish(msg)
-        while not self._event.wait(retry_s):
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"no voltage_command for the measurement at t={self.sample.t:.4f} s")
-            self._pub.publish(msg)
-        u = self._u
+        with self._cond:
+            while len(self._answers) < k:
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"no answer (controller_signals) for the measurement at t={self.sample.t:.4f} s")
+                if not self._cond.wait(retry_s) and len(self._answers) < k:
+                    self._pub.publish(msg)
+                    retries += 1
+            if retries:
+                # A controller that answers re-published copies too (it does while tripped) may
+                # send more answers to this very sample: collect them before the next sample goes out.
+                self._cond.wait_for(lambda: len(self._answers) > k, retry_s)
+                self.extra_answers += len(self._answers) - k
+                del self._answers[k:]
+            sig = self._answers[k - 1]
+        u = float(sig["u"])
         if self.signals is not None:
-            if not self._sig_event.wait(timeout):
-                raise TimeoutError(f"no controller_signals for the measurement at t={self.sample.t:.4f} s")
-            self.signals.append(self._sig)
+            self.signals.append(sig)
         self.trace.append((self.sample.t, self.sample.velocity * RAD_S_TO_RPM, u))
         self.sample = self.backend.step(u)
         return u

@@ -158,3 +158,25 @@ def test_stamp_carries_rounded_nanoseconds_into_seconds():
         s = stamp(t)
         assert 0 <= s.nanosec < 1_000_000_000
         assert abs(to_sec(s) - t) < 1e-9
+
+
+def test_param_set_setpoint_applies_even_when_equal_to_the_old_parameter_value(loop):
+    """param 800 -> topic sends 500 -> `param set setpoint_rpm 800`: the controller goes back to 800."""
+    from std_msgs.msg import Float64
+
+    def setpoint_now():
+        n = len(statuses(loop.diag, "servo_fts: controller"))
+        loop.client.wait_for(lambda: len(statuses(loop.diag, "servo_fts: controller")) > n + 1, 10,
+                             "fresh diagnostics", procs=loop.procs_)
+        return float(values(statuses(loop.diag, "servo_fts: controller")[-1])["setpoint_rpm"])
+
+    p0 = loop.client.get_parameters(CTRL, ["setpoint_rpm"])["setpoint_rpm"]
+    topic = p0 - 300.0
+    pub = loop.client.node.create_publisher(Float64, "/setpoint_rpm", 10)
+    loop.client.wait_for(lambda: pub.get_subscription_count() > 0, 10, "the setpoint_rpm subscription")
+    pub.publish(Float64(data=topic))
+    loop.client.wait_for(lambda: setpoint_now() == topic, 10, f"set point {topic} from the topic")
+    assert loop.client.get_parameters(CTRL, ["setpoint_rpm"])["setpoint_rpm"] == p0  # the parameter is unchanged
+    res = loop.client.set_parameters(CTRL, {"setpoint_rpm": p0})[0]
+    assert res.successful, res.reason
+    loop.client.wait_for(lambda: setpoint_now() == p0, 10, f"set point {p0} from `param set`")

@@ -32,12 +32,20 @@ def test_limit_nan_and_timeout_with_a_forged_driver(tmp_path):
         assert h.client.set_parameters("/controller", {"u_limit": 0.5})[0].successful
         assert abs(drv.step()) <= 0.5
         assert all(abs(drv.step()) <= 0.5 for _ in range(100))
-        # Only NaN for longer than feedback_timeout counts as no feedback: 0 V and ERROR.
+        # Only NaN for longer than feedback_timeout counts as no feedback: 0 V and ERROR. Each `out`
+        # is the controller's answer to that very NaN sample (never a watchdog timer 0 V).
+        held = drv.trace[-1][2]
+        assert held != 0.0
         t0 = time.monotonic()
+        outs = []
         while time.monotonic() - t0 < 0.3:
-            out = drv.step(velocity=math.nan)
+            outs.append((time.monotonic() - t0, drv.step(velocity=math.nan)))
             time.sleep(0.005)
-        assert out == 0.0
+        assert outs[0][1] == held, outs[:5]  # a NaN right after good feedback: output held, not 0 V
+        assert outs[-1][1] == 0.0 and outs[-1][0] > 0.1, outs[-5:]  # NaN for > feedback_timeout: 0 V
+        first_zero = next(i for i, (_, u) in enumerate(outs) if u == 0.0)
+        assert all(u == held for _, u in outs[:first_zero]) and all(u == 0.0 for _, u in outs[first_zero:])
+        assert drv.extra_answers == 0
         h.client.wait_for(lambda: any(level(s) == ERROR for s in statuses(diag, CTRL_DIAG)), 5, "ERROR")
         # No messages at all: 0 V keeps coming from the controller's timer.
         n = len(drv.commands)
@@ -50,7 +58,13 @@ def test_limit_nan_and_timeout_with_a_forged_driver(tmp_path):
             drv.step()
         assert drv.trace[-1][2] != 0.0
         diag.clear()
-        h.client.wait_for(lambda: statuses(diag, CTRL_DIAG) and level(statuses(diag, CTRL_DIAG)[-1]) == OK, 5, "OK")
+
+        def ok_while_fed():  # keep feeding: a pause > feedback_timeout would trip it again
+            drv.step()
+            return statuses(diag, CTRL_DIAG) and level(statuses(diag, CTRL_DIAG)[-1]) == OK
+
+        h.client.wait_for(ok_while_fed, 10, "OK", poll=0.002)
+        assert drv.extra_answers == 0
 
 
 def test_killed_driver_is_picked_up_again_without_restarting_the_controller(tmp_path):
@@ -78,3 +92,47 @@ def test_killed_driver_is_picked_up_again_without_restarting_the_controller(tmp_
         h.client.wait_for(lambda: statuses(diag, CTRL_DIAG) and level(statuses(diag, CTRL_DIAG)[-1]) == OK, 5, "OK")
         assert ctrl.alive()
         assert "feedback restored" in ctrl.output()
+
+
+DRV_DIAG = "servo_fts: driver"
+
+
+def test_realtime_driver_applies_0v_when_the_controller_dies_and_resumes(tmp_path):
+    """SIGKILL the controller: the real-time driver must not hold its last command (with backend
+    serial the bridge's heartbeat is fed by the driver, so nothing else would stop the motor)."""
+    timeout = 0.1
+    margin = 1.0  # generous: DDS delivery and a loaded 2-core machine
+    ctrl_params = {"controller_type": "pi", "setpoint_rpm": 1000.0}
+    with RosHarness(tmp_path) as h:
+        drv = h.start("driver", {"command_timeout": timeout, "diagnostics_period_s": 0.1}, installed=False)
+        ctrl = h.start("controller", ctrl_params, installed=False)
+        js = h.client.subscribe("/joint_states", JointState)
+        applied = h.client.subscribe("/applied_voltage", Float64, transform=lambda m: m.data)
+        diag = h.client.subscribe("/diagnostics", DiagnosticArray)
+        reached = lambda: len(js) > 10 and abs(speed_rpm(js.last()) - 1000.0) < 15.0  # noqa: E731
+        h.client.wait_for(reached, 30, "1000 rpm", procs=[ctrl, drv])
+        assert abs(applied.last()) > 0.1  # holding 1000 rpm takes a voltage
+        ctrl.kill()
+        ctrl.proc.wait(5)
+        t_kill = time.monotonic()
+        h.client.wait_for(lambda: any(u == 0.0 for t, u in applied.items() if t > t_kill), timeout + margin,
+                          "applied_voltage 0.0 after the controller died", procs=[drv])
+        t_zero = next(t for t, u in applied.items() if t > t_kill and u == 0.0)
+        print(f"0 V applied {t_zero - t_kill:.3f} s after SIGKILL (command_timeout {timeout} s)")
+        h.client.wait_for(lambda: any(level(s) == ERROR for s in statuses(diag, DRV_DIAG)), 5, "driver ERROR",
+                          procs=[drv])
+        err = [s for s in statuses(diag, DRV_DIAG) if level(s) == ERROR][-1]
+        assert err.message.startswith("no command for") and err.message.endswith(": 0 V"), err.message
+        assert int(values(err)["command_timeouts"]) >= 1
+        time.sleep(0.3)
+        late = [(round(t - t_kill, 3), u) for t, u in applied.items() if t > t_zero and u != 0.0]
+        assert not late, late[:20]  # 0 V from then on, not a flicker
+        # A new controller: the driver takes its commands again, reports OK.
+        js.clear()
+        ctrl2 = h.start("controller", ctrl_params, installed=False, tag="controller_restarted")
+        h.client.wait_for(reached, 30, "1000 rpm again", procs=[ctrl2, drv])
+        assert abs(applied.last()) > 0.1
+        diag.clear()
+        h.client.wait_for(lambda: statuses(diag, DRV_DIAG) and level(statuses(diag, DRV_DIAG)[-1]) == OK, 5,
+                          "driver OK", procs=[drv])
+        assert "commands resumed" in drv.output()

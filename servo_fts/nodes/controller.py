@@ -16,7 +16,10 @@ Safety: the output is limited to +-u_limit (and non-finite outputs become 0 V); 
 measurement is rejected by the core (output held); no valid feedback for longer than
 feedback_timeout (steady clock, so it also fires when /clock stops) -> 0 V published from a
 timer and ERROR on /diagnostics; when feedback returns (e.g. a restarted driver) the controller
-resets its state and resumes from 0 V.
+resets its state and resumes from 0 V. With use_sim_time (a lock-step driver, which only moves
+the motor on a command) the watchdog reports ERROR but publishes no 0 V of its own: an extra
+command would be an extra plant step. If no 0 V reached the motor meanwhile, a sim-time controller
+resumes without a reset (unless the sample time went backwards: a new driver).
 """
 
 from __future__ import annotations
@@ -130,6 +133,7 @@ class ControllerNode(NamedRefusalNode):
         self._lock = threading.Lock()
         self.config = build_config(v, self.dt, self.plant)  # raises naming the bad parameter
         self._pending: ActiveConfig | None = None
+        self._pending_setpoint = False  # setpoint_rpm was among the parameters set since the last swap
         self.ctrl = SpeedController(self.config.core, self.config.gains[self.config.law], self.plant)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -147,10 +151,15 @@ class ControllerNode(NamedRefusalNode):
         self._last_u = 0.0
         self._last_eta = math.nan
         self._started = False  # no valid feedback yet: the watchdog only trips after the first one
+        self._zeroed = False  # a forced 0 V was sent while tripped (the motor saw it)
 
         self.pub_u = self.create_publisher(Float64, "voltage_command", msgs.CONTROL_QOS)
         self.pub_eta = self.create_publisher(Float64, "eta_hat", msgs.SIGNAL_QOS)
         self.pub_sig = self.create_publisher(Float64MultiArray, "controller_signals", msgs.SIGNAL_QOS)
+        # One message of each kind, reused (rclpy serializes at publish()).
+        self._u_msg = Float64()
+        self._eta_msg = Float64()
+        self._sig_msg = msgs.new_signals_msg()
         self.pub_diag = self.create_publisher(msgs.DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(JointState, "joint_states", self._on_joint_states, msgs.CONTROL_QOS)
         self.create_subscription(Float64, "setpoint_rpm", self._on_setpoint, 10)
@@ -175,15 +184,20 @@ class ControllerNode(NamedRefusalNode):
             except (ValueError, TypeError) as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
             self._pending = new
+            if any(p.name == "setpoint_rpm" for p in parameters):
+                # Applied even when equal to the old parameter value: the topic may have moved
+                # the set point meanwhile, and `param set` must win.
+                self._pending_setpoint = True
         return SetParametersResult(successful=True)
 
     def _apply_pending(self) -> None:
         with self._lock:
             new, self._pending = self._pending, None
+            setpoint_set, self._pending_setpoint = self._pending_setpoint, False
         if new is None:
             return
         old = self.config
-        if new.setpoint_rpm != old.setpoint_rpm:
+        if setpoint_set:
             self.setpoint = new.setpoint_rpm
         self.config = new
         gains = new.gains[new.law]
@@ -205,19 +219,26 @@ class ControllerNode(NamedRefusalNode):
     def _on_joint_states(self, msg: JointState) -> None:
         self._apply_pending()
         st = (msg.header.stamp.sec, msg.header.stamp.nanosec)
-        if st == self._last_stamp and not self.tripped:
+        if st == self._last_stamp and (not self.tripped or self._sim_time()):
             # The same sample again: a lock-step driver re-publishes its last measurement while it
-            # waits for a command. Answering twice would advance the motor twice.
+            # waits for a command. Answering twice would advance the motor twice (also after a
+            # watchdog trip: with sim time a trip is no sign of a new driver).
             self.duplicates += 1
             return
+        went_back = self._last_stamp is not None and st < self._last_stamp
         self._last_stamp = st
         v = msg.velocity[0] if len(msg.velocity) > 0 else math.nan
         y = v * RPM_PER_RAD_S if math.isfinite(v) else math.nan
         if math.isfinite(y) and self.tripped:
-            # Feedback is back after a timeout (e.g. a restarted driver): the motor saw 0 V meanwhile.
-            self.ctrl.reset()
             self.tripped = False
-            self.get_logger().info("feedback restored: controller reset, resuming")
+            if self._zeroed or went_back or not self._sim_time():
+                # Feedback is back after a timeout (e.g. a restarted driver): the motor saw 0 V meanwhile.
+                self.ctrl.reset()
+                self.get_logger().info("feedback restored: controller reset, resuming")
+            else:
+                # Lock-step: only the wall clock stalled; the plant waited for this very answer.
+                self.get_logger().info("feedback restored (sim time, no 0 V was applied): resuming")
+            self._zeroed = False
         try:
             out = self.ctrl.step(y, self.setpoint)
         except (ArithmeticError, ValueError) as exc:
@@ -225,7 +246,8 @@ class ControllerNode(NamedRefusalNode):
             self.get_logger().error(f"control step failed ({exc}): 0 V, controller reset")
             self.ctrl.reset()
             self.errors += 1
-            self.pub_u.publish(Float64(data=0.0))
+            self._u_msg.data = 0.0
+            self.pub_u.publish(self._u_msg)
             return
         self.steps += 1
         if out.valid:
@@ -233,12 +255,22 @@ class ControllerNode(NamedRefusalNode):
             self._started = True
         else:
             self.rejected += 1
-        u = 0.0 if self.tripped else self._safe(out.u)
+        if self.tripped:
+            u = 0.0
+            self._zeroed = True
+        else:
+            u = self._safe(out.u)
         self._last_u = u
         self._last_eta = out.eta_hat
-        self.pub_u.publish(Float64(data=u))
-        self.pub_eta.publish(Float64(data=float(out.eta_hat)))
-        self.pub_sig.publish(msgs.signals_msg((u, *out[1:8], self.setpoint)))
+        self._u_msg.data = u
+        self.pub_u.publish(self._u_msg)
+        self._eta_msg.data = float(out.eta_hat)
+        self.pub_eta.publish(self._eta_msg)
+        msgs.set_signals(self._sig_msg, (u, *out[1:8], self.setpoint))
+        self.pub_sig.publish(self._sig_msg)
+
+    def _sim_time(self) -> bool:
+        return bool(self.get_parameter("use_sim_time").value)
 
     def _safe(self, u: float) -> float:
         lim = self.config.core.u_limit
@@ -251,19 +283,30 @@ class ControllerNode(NamedRefusalNode):
             return
         silent = time.monotonic() - self._last_valid_wall
         if silent > self.config.feedback_timeout:
+            sim = self._sim_time()
             if not self.tripped:
                 self.tripped = True
                 self.timeouts += 1
-                self.get_logger().error(f"no valid feedback for {silent:.3f} s (feedback_timeout "
-                                        f"{self.config.feedback_timeout:g} s): commanding 0 V")
+                self.get_logger().error(
+                    f"no valid feedback for {silent:.3f} s (feedback_timeout {self.config.feedback_timeout:g} s): "
+                    + ("sim time: ERROR only, no 0 V published (the plant waits for the next answer)" if sim
+                       else "commanding 0 V"))
                 self._publish_diagnostics()
+            if sim:
+                # A lock-step driver steps once per command: a 0 V of our own would be an
+                # unmeasured extra plant step (and the plant does not move without commands).
+                return
             self._last_u = 0.0
-            self.pub_u.publish(Float64(data=0.0))
+            self._zeroed = True
+            self._u_msg.data = 0.0
+            self.pub_u.publish(self._u_msg)
 
     def _publish_diagnostics(self) -> None:
         silent = time.monotonic() - self._last_valid_wall
         if self.tripped:
             level, message = msgs.ERROR, f"no feedback for {silent:.2f} s: output 0 V"
+            if self._sim_time():
+                message = f"no feedback for {silent:.2f} s (sim time: no 0 V published)"
         elif not self._started:
             level, message = msgs.WARN, "waiting for joint_states"
         else:

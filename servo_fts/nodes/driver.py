@@ -8,8 +8,11 @@ Subscribes voltage_command (std_msgs/Float64, V).
 Modes
 * real time (lockstep:=false): a timer at rate_hz; each tick applies the latest command (0 V
   before the first one; non-finite commands count as 0 V), steps the backend one period and
-  publishes the measurement.
-* lock-step (lockstep:=true): one backend step per received command, then /clock with the new
+  publishes the measurement. No command for longer than `command_timeout` (a dead controller)
+  -> 0 V, counted, ERROR on /diagnostics; the next command resumes normal operation.
+* lock-step (lockstep:=true): one backend step per published sample: after publishing sample k
+  the driver takes exactly one command as its answer; further commands before sample k+1 are
+  dropped and counted (`extra_commands`). Each accepted command is followed by /clock with the new
   sim time and the measurement. The first measurement is published at start and re-published
   every `lockstep_republish_s` while no command arrives, so a late controller can start the
   exchange. Runs do not depend on machine load.
@@ -123,6 +126,11 @@ class DriverNode(NamedRefusalNode):
         self.params["lockstep_republish_s"] = declare(self, "lockstep_republish_s", 0.2, descriptor(
             "lock-step: re-publish the last measurement after this long without a command [s]",
             P.PARAMETER_DOUBLE, 0.01, 10.0, read_only=ro))
+        self.params["command_timeout"] = declare(self, "command_timeout", 0.1, descriptor(
+            "real time: no voltage_command for longer than this -> 0 V and ERROR [s]", P.PARAMETER_DOUBLE,
+            0.0, 10.0, read_only=ro, additional_constraints="(0, 10] s"))
+        if not (self.params["command_timeout"] > 0.0):
+            raise ValueError(f"command_timeout: must be in (0, 10] s, got {self.params['command_timeout']!r}")
         self.params["diagnostics_period_s"] = declare(self, "diagnostics_period_s", 1.0, descriptor(
             "period of /diagnostics [s]", P.PARAMETER_DOUBLE, 0.05, 60.0, read_only=ro))
         for prefix, cls in (("plant.", PMSParams), ("sensor.", SensorParams)):
@@ -150,22 +158,36 @@ class DriverNode(NamedRefusalNode):
         self.commands = 0
         self.bad_commands = 0
         self.fault_changed_at = math.nan
+        self.extra_commands = 0  # lock-step: commands beyond the one answer per sample (dropped)
+        self.command_timeouts = 0  # real time: how often commands stopped for > command_timeout
+        self.timeout_ticks = 0  # real time: periods run at 0 V because no command was fresh
+        self.timed_out = False
         self._u = 0.0
-        self._last_cmd_wall = time.monotonic()
+        self._last_cmd_wall = time.monotonic()  # before the first command: the time since start counts
+        self._first_cmd = False
+        self._awaiting_answer = False  # lock-step: the last published sample has not been answered yet
         self._last_pub_wall = 0.0
         self._last_sample: Sample = self.backend.read()
 
+        # One message of each kind, reused: rclpy serializes at publish(), so only the data fields change.
+        self._js = JointState()
+        self._js.name = [msgs.JOINT_NAME]
+        self._js.position = [0.0]
+        self._js.velocity = [0.0]
+        self._u_msg = Float64()
+        self._clock_msg = Clock()
         self.pub_js = self.create_publisher(JointState, "joint_states", msgs.SIGNAL_QOS)
         self.pub_u = self.create_publisher(Float64, "applied_voltage", msgs.SIGNAL_QOS)
         self.pub_diag = self.create_publisher(msgs.DiagnosticArray, "/diagnostics", 10)
         self.pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lockstep else None
-        self.create_subscription(Float64, "voltage_command", self._on_command, msgs.CONTROL_QOS)
+        self._cmd_sub = self.create_subscription(Float64, "voltage_command", self._on_command, msgs.CONTROL_QOS)
         # The driver is the time source: its timers run on the steady clock, never on /clock (with
         # use_sim_time a lock-step driver would otherwise wait for itself).
         steady = RclClock(clock_type=ClockType.STEADY_TIME)
         if self.lockstep:
             self.create_timer(self.params["lockstep_republish_s"] / 2.0, self._lockstep_idle, clock=steady)
             self._publish(self._last_sample)
+            self._awaiting_answer = True
         else:
             self.create_timer(1.0 / self.params["rate_hz"], self._tick, clock=steady)
         self.create_timer(self.params["diagnostics_period_s"], self._publish_diagnostics, clock=steady)
@@ -213,20 +235,57 @@ class DriverNode(NamedRefusalNode):
     def _on_command(self, msg: Float64) -> None:
         u = float(msg.data)
         self.commands += 1
+        if self.lockstep:
+            if not self._awaiting_answer:
+                # Sample k is answered already: a second command (e.g. a controller's watchdog 0 V)
+                # must not advance the motor a step nobody measured.
+                self.extra_commands += 1
+                return
+            self._awaiting_answer = False
         if not math.isfinite(u):
             self.bad_commands += 1
             u = 0.0
         lim = self.backend_u_max
         self._u = -lim if u < -lim else (lim if u > lim else u)
         self._last_cmd_wall = time.monotonic()
+        self._first_cmd = True
         if self.lockstep:
+            self._drop_queued_commands()
             self._step()
+            self._awaiting_answer = True
+
+    def _drop_queued_commands(self) -> None:
+        """Lock-step: this command answers the published sample; any already received behind it
+        (a watchdog 0 V, a second publisher) would step the motor without a measurement: drop, count."""
+        sub = self._cmd_sub
+        try:
+            with sub.handle:
+                while sub.handle.take_message(sub.msg_type, sub.raw) is not None:
+                    self.commands += 1
+                    self.extra_commands += 1
+        except Exception as exc:  # an rclpy without take_message: the flag above still holds
+            self.get_logger().warning(f"cannot drain queued commands: {exc}", once=True)
 
     @property
     def backend_u_max(self) -> float:
         return float(self.params.get("plant.u_max", 2.5))
 
     def _tick(self) -> None:
+        silent = time.monotonic() - self._last_cmd_wall
+        if not self._first_cmd or silent > self.params["command_timeout"]:
+            # The controller is gone (or not there yet): never hold its last command.
+            self._u = 0.0
+            self.timeout_ticks += 1
+            # Before the first command this is start-up (a WARN in diagnostics), not a timeout.
+            if self._first_cmd and silent > self.params["command_timeout"] and not self.timed_out:
+                self.timed_out = True
+                self.command_timeouts += 1
+                self.get_logger().error(f"no command for {silent:.3f} s (command_timeout "
+                                        f"{self.params['command_timeout']:g} s): applying 0 V")
+                self._publish_diagnostics()
+        elif self.timed_out:
+            self.timed_out = False
+            self.get_logger().info("commands resumed")
         self._step()
 
     def _step(self) -> None:
@@ -243,17 +302,21 @@ class DriverNode(NamedRefusalNode):
             self._publish(self._last_sample)
 
     def _publish(self, sample: Sample) -> None:
+        js = self._js
+        st = js.header.stamp
         if self.lockstep:
-            st = msgs.stamp(sample.t)
-            self.pub_clock.publish(Clock(clock=st))
+            ns = round(sample.t * 1e9)
+            st.sec, st.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+            c = self._clock_msg.clock
+            c.sec, c.nanosec = st.sec, st.nanosec
+            self.pub_clock.publish(self._clock_msg)
         else:
-            st = self.get_clock().now().to_msg()
-        self.pub_u.publish(Float64(data=float(sample.applied_voltage)))
-        js = JointState()
-        js.header.stamp = st
-        js.name = [msgs.JOINT_NAME]
-        js.position = [float(sample.position)]
-        js.velocity = [float(sample.velocity) if sample.ok else math.nan]
+            ns = self.get_clock().now().nanoseconds
+            st.sec, st.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+        self._u_msg.data = float(sample.applied_voltage)
+        self.pub_u.publish(self._u_msg)
+        js.position[0] = float(sample.position)
+        js.velocity[0] = float(sample.velocity) if sample.ok else math.nan
         self.pub_js.publish(js)
         self._last_pub_wall = time.monotonic()
 
@@ -262,11 +325,19 @@ class DriverNode(NamedRefusalNode):
         level, message = (msgs.OK, "running") if s.ok else (msgs.WARN, "backend reports an untrustworthy sample")
         if self.lockstep and self.steps == 0:
             message = "lock-step: waiting for the first command"
+        silent = time.monotonic() - self._last_cmd_wall
+        if self.timed_out:
+            level, message = msgs.ERROR, f"no command for {silent:.2f} s: 0 V"
+        elif not self.lockstep and not self._first_cmd:
+            level, message = msgs.WARN, "waiting for the first command: 0 V"
         values: dict[str, object] = {
             "backend": self.params["backend"], "mode": "lockstep" if self.lockstep else "realtime",
             "rate_hz": self.params["rate_hz"], "steps": self.steps, "t": s.t, "commands": self.commands,
             "nonfinite_commands": self.bad_commands, "u_command": self._u, "applied_voltage": s.applied_voltage,
             "velocity_rad_s": s.velocity, "fault_changed_at": self.fault_changed_at,
+            "extra_commands": self.extra_commands, "command_timeout": self.params["command_timeout"],
+            "command_timeouts": self.command_timeouts, "timeout_ticks": self.timeout_ticks,
+            "command_age_s": silent if self._first_cmd else math.nan,
         }
         for f in FAULT_FIELDS:
             values["fault." + f] = getattr(self.faults, f)

@@ -55,6 +55,19 @@ def signals_msg(values: Sequence[float]) -> Float64MultiArray:
     return msg
 
 
+def new_signals_msg() -> Float64MultiArray:
+    """A signals message to reuse: the layout once, data sized; fill with `set_signals`."""
+    msg = signals_msg([0.0] * len(SIGNAL_FIELDS))
+    return msg
+
+
+def set_signals(msg: Float64MultiArray, values: Sequence[float]) -> None:
+    """Write `values` (one per SIGNAL_FIELDS) into `msg.data` in place."""
+    data = msg.data
+    for i, v in enumerate(values):
+        data[i] = float(v)
+
+
 def signals_dict(msg: Float64MultiArray) -> dict[str, float]:
     """Inverse of `signals_msg`, reading the field names from the layout label."""
     names = msg.layout.dim[0].label.split(",") if msg.layout.dim else list(SIGNAL_FIELDS)
