@@ -95,11 +95,14 @@ def recover(emu, be):
     assert be.health()["estop_latched"] == 0
 
 
-def link_breaking_fault(emu, be, set_fault, clear_fault, counter, what):
+def link_breaking_fault(emu, be, fault, cleared, counter, what):
+    """Switch the emulator's `fault` attributes on, check detection, 0 V and counters, then set
+    `cleared` and check the link recovers."""
     healthy(emu, be)
     h0 = be.health()
     t_on = emu.mark(what)
-    set_fault()
+    for k, v in fault.items():
+        setattr(emu, k, v)
     samples = drive(be, 1.0, until=lambda s: be.state == "down")
     assert be.state == "down", be.health()
     drive(be, 0.3)  # the driver keeps stepping while the link is down
@@ -109,7 +112,8 @@ def link_breaking_fault(emu, be, set_fault, clear_fault, counter, what):
     assert h["link_downs"] == h0["link_downs"] + 1
     assert h["state"] == "down" and h["last_error"]
     assert not samples[-1].ok and math.isnan(samples[-1].velocity)
-    clear_fault()
+    for k, v in cleared.items():
+        setattr(emu, k, v)
     recover(emu, be)
     return dz, h
 
@@ -117,13 +121,7 @@ def link_breaking_fault(emu, be, set_fault, clear_fault, counter, what):
 def test_corrupt_frames_persistent(rig):
     emu, be = rig
 
-    def on():
-        emu.corrupt_rate = 1.0
-
-    def off():
-        emu.corrupt_rate = 0.0
-
-    _, h = link_breaking_fault(emu, be, on, off, "crc_errors", "corrupt")
+    _, h = link_breaking_fault(emu, be, {"corrupt_rate": 1.0}, {"corrupt_rate": 0.0}, "crc_errors", "corrupt")
     # The bridge still heard us, so the host's ESTOP (not only the watchdog) stopped it.
     assert h["estops_sent"] >= 1 and emu.counts["estops"] >= 1
     # ... and that link-loss ESTOP is the host's own safety action: it does not latch, the
@@ -165,13 +163,7 @@ def test_garbage_on_the_line_is_skipped(rig):
 def test_babbling_bridge(rig):
     emu, be = rig
 
-    def on():
-        emu.babble = True
-
-    def off():
-        emu.babble = False
-
-    link_breaking_fault(emu, be, on, off, "timeouts", "babble")
+    link_breaking_fault(emu, be, {"babble": True}, {"babble": False}, "timeouts", "babble")
     assert be.health()["garbage_bytes"] > 0
 
 
@@ -190,42 +182,22 @@ def test_trickling_replies_time_out(rig):
     """Pieces so slow that a reply takes longer than the reply timeout: a dead link."""
     emu, be = rig
 
-    def on():
-        emu.split_pause = 0.004
-        emu.split = True
-
-    def off():
-        emu.split = False
-        emu.split_pause = 0.0002
-
-    link_breaking_fault(emu, be, on, off, "timeouts", "trickle")
+    link_breaking_fault(emu, be, {"split_pause": 0.004, "split": True}, {"split": False, "split_pause": 0.0002},
+                        "timeouts", "trickle")
     assert be.health()["short_reads"] > 0
 
 
 def test_bridge_stops_answering(rig):
     emu, be = rig
 
-    def on():
-        emu.stop_answering = True
-
-    def off():
-        emu.stop_answering = False
-
-    link_breaking_fault(emu, be, on, off, "timeouts", "stop")
+    link_breaking_fault(emu, be, {"stop_answering": True}, {"stop_answering": False}, "timeouts", "stop")
     assert emu.counts["hb_timeouts"] >= 1  # the bridge's own watchdog did it
-    assert be.health()["bridge_timeouts"] >= 0
 
 
 def test_bridge_tx_dead(rig):
     emu, be = rig
 
-    def on():
-        emu.mute = True
-
-    def off():
-        emu.mute = False
-
-    link_breaking_fault(emu, be, on, off, "timeouts", "mute")
+    link_breaking_fault(emu, be, {"mute": True}, {"mute": False}, "timeouts", "mute")
     assert emu.counts["estops"] >= 1
 
 
