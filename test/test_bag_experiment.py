@@ -55,7 +55,7 @@ def test_launched_lockstep_run_equals_the_simulator(launched_run) -> None:
     run = load_run(bag)
     assert run.law == "adftsmc2" and run.setpoint == 1200.0 and run.lockstep
     assert run.traces["t"].size == 1000
-    assert len(run.fault_times) == 1 and 0.5 <= run.fault_times[0] < 0.8  # where it was really applied
+    assert run.fault_times == [0.5]  # lock-step: fault.at puts it on its exact sample
     sim_traces, sim_metrics = simulate_run(run)
     for k in ("y", "u", "s", "s_dot", "eta_hat"):
         scale = max(1.0, float(np.abs(sim_traces[k]).max()))
@@ -73,7 +73,7 @@ def test_launched_run_is_a_standard_bag(launched_run) -> None:
     with BagReader(bag) as r:
         exp = r.experiment
         assert exp["experiment"]["scenario"]["law"] == "adftsmc2" and exp["servo_fts_version"]
-        assert r.events["applied"][0]["values"] == {"fault.eta": 0.8}
+        assert r.events["applied"][0]["values"] == {"fault.at": 0.5, "fault.eta": 0.8}  # sent ahead, applied at 0.5 s
         counts = {t: e.count for t, e in r.topics.items()}
     with AnyReader([bag]) as ar:
         assert {c.topic: c.msgcount for c in ar.connections} == counts

@@ -109,14 +109,24 @@ def _fault_times_from_parameter_events(events: list[Any], pub_ns: np.ndarray, js
     The driver's executor is single-threaded: the set_parameters service (which publishes the
     parameter event) runs to the end before the next step, and that step applies the change at
     its top. So the change is at the start of the step whose joint_states is the first one
-    published after the event: its stamp minus one period."""
-    out = []
+    published after the event: its stamp minus one period — unless `fault.at` (set before or
+    with it) is later, in which case the driver held the change until then."""
+    out: list[float] = []
+    at = -1.0
     for msg, t_pub in zip(events, pub_ns, strict=False):
-        if msg.node != "/driver" or not any(p.name.startswith("fault.") for p in msg.changed_parameters):
+        if msg.node != "/driver":
+            continue
+        names = {p.name for p in msg.changed_parameters}
+        for p in msg.changed_parameters:
+            if p.name == "fault.at":
+                at = float(p.value.double_value)
+        if not any(n.startswith("fault.") and n != "fault.at" for n in names):
             continue
         k = int(np.searchsorted(js_pub_ns, t_pub, side="right"))
         if k < js_stamp.size:
-            out.append(float(js_stamp[k]) - dt)
+            t = max(float(js_stamp[k]) - dt, at)
+            if not out or abs(t - out[-1]) > 1e-9:
+                out.append(t)
     return out
 
 

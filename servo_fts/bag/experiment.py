@@ -317,12 +317,18 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
         end_ns = t0_ns + round(sc.duration * 1e9)
         k = 0
         last_state = sc.faults.initial
+        prev_fault_t = 0.0  # lock-step: the next fault is sent once the previous one is due
         while True:
             now = rec.last_stamp_ns
             if now >= end_ns:
                 break
             t_rel = (now - t0_ns) * 1e-9
-            while k < len(timeline) and timeline[k][0] <= t_rel + 1e-12:
+            # In lock-step a fault goes out ahead, with fault.at, as soon as the previous one is due,
+            # so the driver applies it on its exact sample however late this process sees the clock;
+            # a set point (a topic) and everything in real time go out when their time has come.
+            while k < len(timeline) and (
+                prev_fault_t if spec.lockstep and timeline[k][1] == "fault" else timeline[k][0]
+            ) <= t_rel + 1e-12:
                 t_ev, kind, _ = timeline[k]
                 if kind == "ref":
                     value = sc.reference.value_at(t_ev)
@@ -336,6 +342,10 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
                                and not (isinstance(v, float) and math.isnan(v)
                                         and math.isnan(fault_params(last_state)[k2]))}
                     before = rec.last_stamp_ns
+                    if spec.lockstep:
+                        # fault.at first: the driver applies what follows it at that time.
+                        changed = {"fault.at": t0_ns * 1e-9 + t_ev, **changed}
+                        prev_fault_t = t_ev
                     pc.set("/driver", changed)
                     last_state = state
                     events["applied"].append({"t": t_ev, "kind": "fault", "values": changed,

@@ -18,7 +18,10 @@ Modes
   exchange. Runs do not depend on machine load.
 
 Faults: the fault.* parameters can be changed at runtime; a change is validated as a whole
-FaultState and applied at the top of the next period. fault.sensor_stuck = NaN means not stuck.
+FaultState and applied at the top of the next period, or, when `fault.at` is set in the same
+request or before it, to a backend time still ahead, at the first period starting at or after it (how a
+lock-step experiment places a fault exactly on its sample, whatever the machine's load).
+fault.sensor_stuck = NaN means not stuck.
 """
 
 from __future__ import annotations
@@ -146,10 +149,14 @@ class DriverNode(NamedRefusalNode):
             self.params[name] = declare(self, name, getattr(FaultState(), name[6:]), desc)
         self.params["fault.sensor_stuck"] = declare(self, "fault.sensor_stuck", math.nan, descriptor(
             "tacho reading stuck at this value; NaN = not stuck [rpm]", P.PARAMETER_DOUBLE))
+        self.params["fault.at"] = declare(self, "fault.at", -1.0, descriptor(
+            "apply the fault.* values set with it at this backend time [s]; < 0 or past = next period",
+            P.PARAMETER_DOUBLE))
 
         self.backend = make_backend(self.params)  # raises with the parameter name
         self.faults = faults_from(self.params)
         self._pending_faults: FaultState | None = None
+        self._pending_at = -1.0  # s, backend time at which _pending_faults take effect
         self._lock = threading.Lock()
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -218,10 +225,12 @@ class DriverNode(NamedRefusalNode):
                 return SetParametersResult(successful=False, reason=str(exc))
             self.params.update(candidate)
             self._pending_faults = new
+            # fault.at holds for every change made while it is ahead (set it first, or atomically).
+            self._pending_at = float(self.params["fault.at"])
         return SetParametersResult(successful=True)
 
     def _apply_pending(self) -> None:
-        if self._pending_faults is None:
+        if self._pending_faults is None or self._last_sample.t < self._pending_at - 1e-9:
             return
         with self._lock:
             new, self._pending_faults = self._pending_faults, None
