@@ -134,6 +134,15 @@ def _assert_nonincreasing(V, t, t_from, tol):
     assert np.max(rise) <= tol, (np.max(rise), tol)
 
 
+def _assert_reaching_then_bounded(V, t, t_slide, bound):
+    """Reaching phase (10 ms after the step to t_slide): V decreases, to 0.1 % of V at its start;
+    sliding phase: V stays within `bound`."""
+    reach = (t >= 0.01) & (t <= t_slide)
+    rise = np.maximum.accumulate(V[reach][::-1])[::-1] - V[reach]
+    assert np.max(rise) <= 1e-3 * V[reach][0]
+    assert np.max(V[t > t_slide]) <= bound
+
+
 def _sliding_start(res, surface, band):
     inside = np.abs(surface) <= band
     k = int(np.argmax(inside)) if inside.any() else len(surface) - 1
@@ -146,11 +155,7 @@ def test_lyapunov_smc_3_10():
     res = _quiet("smc_sat")
     V = 0.5 * res.s**2
     band = RETUNED["smc_sat"].delta
-    t_slide = _sliding_start(res, res.s, band)
-    reach = (res.t >= 0.01) & (res.t <= t_slide)
-    rise = np.maximum.accumulate(V[reach][::-1])[::-1] - V[reach]
-    assert np.max(rise) <= 1e-3 * V[reach][0]
-    assert np.max(V[res.t > t_slide]) <= 0.5 * band**2
+    _assert_reaching_then_bounded(V, res.t, _sliding_start(res, res.s, band), 0.5 * band**2)
 
 
 def test_lyapunov_pid_sosmc_3_33():
@@ -161,12 +166,7 @@ def test_lyapunov_pid_sosmc_3_33():
     # the switching increment kd*beta*dt over the ~4 samples by which the measurement filter and the
     # derivative estimate delay it. Stated tolerance: V may rise by (4 kd beta dt)^2 / (2 kd).
     step = kd * RETUNED["pid_sosmc"].beta * 1e-3
-    t_slide = _sliding_start(res, res.s_dot, step)
-    reach = (res.t >= 0.01) & (res.t <= t_slide)
-    rise = np.maximum.accumulate(V[reach][::-1])[::-1] - V[reach]
-    assert np.max(rise) <= 1e-3 * V[reach][0]  # reaching phase: V decreases
-    # sliding phase: V stays in the limit cycle's band
-    assert np.max(V[res.t > t_slide]) <= (4 * step) ** 2 / (2 * kd)
+    _assert_reaching_then_bounded(V, res.t, _sliding_start(res, res.s_dot, step), (4 * step) ** 2 / (2 * kd))
 
 
 @pytest.mark.parametrize("law", ["adftsmc1", "adftsmc2"])

@@ -105,6 +105,3 @@ class FaultSchedule:
             else:
                 state = replace(state, **{ev.name: ev.value})
         return state
-
-    def is_constant_after(self, t: float) -> bool:
-        return all(ev.t + ev.ramp_s <= t for ev in self.events)
