@@ -47,6 +47,9 @@ def test_realtime_adftsmc2_reaches_setpoint_and_a_runtime_fault_is_estimated_and
         diag = h.client.subscribe("/diagnostics", DiagnosticArray)
         h.client.wait_for(lambda: len(js) > 500 and abs(mean_speed(js) - SETPOINT) < 10, 30, "set point", procs=procs)
         time.sleep(0.5)  # let the RLS see the healthy plant for a while (not an assertion)
+        # The test's own subscriptions may match after the nodes started: wait for their first messages.
+        h.client.wait_for(lambda: eta.last() is not None and fault.last() is not None, 10,
+                          "eta_hat and fault_detected", procs=procs)
         assert not fault.last() and abs(eta.last()) < 0.2
         res = h.client.set_parameters("/driver", {"fault.eta": 1.0})[0]
         assert res.successful, res.reason

@@ -109,7 +109,9 @@ def test_realtime_driver_applies_0v_when_the_controller_dies_and_resumes(tmp_pat
         js = h.client.subscribe("/joint_states", JointState)
         applied = h.client.subscribe("/applied_voltage", Float64, transform=lambda m: m.data)
         diag = h.client.subscribe("/diagnostics", DiagnosticArray)
-        reached = lambda: len(js) > 10 and abs(speed_rpm(js.last()) - 1000.0) < 15.0  # noqa: E731
+        # applied_voltage is its own subscription: wait for it too, not only for joint_states.
+        reached = lambda: (len(js) > 10 and applied.last() is not None  # noqa: E731
+                           and abs(speed_rpm(js.last()) - 1000.0) < 15.0)
         h.client.wait_for(reached, 30, "1000 rpm", procs=[ctrl, drv])
         assert abs(applied.last()) > 0.1  # holding 1000 rpm takes a voltage
         ctrl.kill()
