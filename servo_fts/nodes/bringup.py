@@ -16,8 +16,9 @@ import rclpy
 from rclpy.utilities import remove_ros_args
 
 from servo_fts.nodes.controller import ControllerNode
-from servo_fts.nodes.driver import DriverNode, spin
+from servo_fts.nodes.driver import DriverNode
 from servo_fts.nodes.eta_monitor import EtaMonitorNode
+from servo_fts.nodes.runtime import spin
 
 
 def main(args=None) -> None:

@@ -42,8 +42,8 @@ from servo_fts.core.gainsets import GAIN_SETS, gain_set_path, load_gain_set, rea
 from servo_fts.core.laws import LAW_NAMES, LAWS, make_gains, make_law
 from servo_fts.core.plant import RPM_PER_RAD_S, PMSParams
 from servo_fts.nodes import msgs
-from servo_fts.nodes.driver import PASS_THROUGH, run_node
 from servo_fts.nodes.params import NamedRefusalNode, declare, declare_dataclass, descriptor, finite
+from servo_fts.nodes.runtime import PASS_THROUGH, run_node
 
 U_LIMIT_MAX = 2.5  # V, the PMS input range
 SETPOINT_MAX = 5000.0  # rpm

@@ -26,18 +26,15 @@ fault.sensor_stuck = NaN means not stuck.
 
 from __future__ import annotations
 
-import gc
 import math
 import sys
 import threading
 import time
 from typing import Any
 
-import rclpy
 from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.clock import Clock as RclClock
 from rclpy.clock import ClockType
-from rclpy.executors import ExternalShutdownException
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -47,9 +44,9 @@ from servo_fts.core.faults import FaultState
 from servo_fts.core.plant import PMSParams, SensorParams
 from servo_fts.nodes import msgs
 from servo_fts.nodes.params import NamedRefusalNode, declare, declare_dataclass, descriptor, field_descriptors
+from servo_fts.nodes.runtime import PASS_THROUGH, run_node
 
 BACKENDS = ("sim", "serial")
-PASS_THROUGH = ("use_sim_time",)  # rclpy's own parameters: not ours to refuse
 FAULT_FIELDS = ("eta", "actuator_effectiveness", "actuator_bias", "sensor_gain", "sensor_bias", "sensor_stuck",
                 "component_model")
 SERIAL_DEFAULTS: dict[str, Any] = {
@@ -364,42 +361,6 @@ class DriverNode(NamedRefusalNode):
             self.backend.close()
         finally:
             super().destroy_node()
-
-
-def spin(nodes, multithreaded: bool = False) -> None:
-    """Spin `nodes` until Ctrl-C / SIGTERM, then destroy them and shut rclpy down quietly."""
-    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
-
-    ex = MultiThreadedExecutor() if multithreaded else SingleThreadedExecutor()
-    for n in nodes:
-        ex.add_node(n)
-    # Each 1 kHz period allocates a few short-lived messages; the cyclic collector's passes over
-    # everything setup created are what show up as millisecond period outliers. Freeze the setup
-    # objects and collect the young generation less often (the loop builds no reference cycles).
-    gc.collect()
-    gc.freeze()
-    gc.set_threshold(20_000, 50, 100)
-    try:
-        ex.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        for n in nodes:
-            n.destroy_node()
-        if rclpy.ok():
-            rclpy.try_shutdown()
-
-
-def run_node(factory, args=None) -> int:
-    rclpy.init(args=args)
-    try:
-        node = factory()
-    except (ValueError, TypeError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    spin([node])
-    return 0
 
 
 def main(args=None) -> None:

@@ -32,8 +32,8 @@ from std_msgs.msg import Bool, Float64
 from servo_fts.core.plant import RPM_PER_RAD_S, PMSParams
 from servo_fts.core.rls import RlsEtaEstimator
 from servo_fts.nodes import msgs
-from servo_fts.nodes.driver import run_node
 from servo_fts.nodes.params import NamedRefusalNode, declare, declare_dataclass, descriptor
+from servo_fts.nodes.runtime import run_node
 
 
 class EtaMonitorNode(NamedRefusalNode):
