@@ -15,7 +15,7 @@ from typing import ClassVar
 import numpy as np
 
 from servo_fts.core.controller import ControllerConfig, SpeedController
-from servo_fts.core.plant import PMSPlant, SpeedSensor
+from servo_fts.core.plant import PMSParams, PMSPlant, SpeedSensor
 from servo_fts.core.scenario import Scenario
 
 TRACES = ("t", "r", "y", "speed", "u", "u_applied", "s", "s_dot", "u_eq", "u_sw", "eta_hat", "eta", "x2")
@@ -50,13 +50,16 @@ class SimResult:
         return {k: getattr(self, k) for k in TRACES}
 
 
-def simulate(sc: Scenario) -> SimResult:
+def simulate(sc: Scenario, model: PMSParams | None = None) -> SimResult:
+    """Run `sc`. `model`: the plant the controller's laws are built on, when it is not `sc.plant`
+    (a model error; the ROS controller node, for one, models the default `PMSParams`)."""
     dt = sc.dt
     n = sc.n_steps
     plant = PMSPlant(sc.plant, dt, sc.faults.state_at(0.0))
     sensor = SpeedSensor(sc.sensor, dt, seed=sc.seed)
     ctrl = SpeedController(
-        ControllerConfig(sc.law, sc.u_limit, dt, differentiator=sc.differentiator), sc.gains, sc.plant
+        ControllerConfig(sc.law, sc.u_limit, dt, differentiator=sc.differentiator), sc.gains,
+        model or sc.plant,
     )
     out = {k: np.empty(n) for k in TRACES}
     t_a, r_a, y_a, w_a, u_a, ua_a = out["t"], out["r"], out["y"], out["speed"], out["u"], out["u_applied"]
