@@ -1,8 +1,9 @@
 """The driver's hardware abstraction: what a `backend` of the `driver` node must do.
 
 A backend owns the motor side of one control period. The driver calls `read()` once at start,
-then `step(u)` once per period: apply `u` volts for one period and return the measurement at
-its end. `sim` runs the core's plant model; `serial` talks to a DAQ bridge (servo_fts.hw).
+then `step(u, dt)` once per period: apply `u` volts for one period (or for `dt` s, the time that
+really passed since the last step, in real time) and return the measurement at its end. A real
+rig ignores `dt`: its motor turns on its own clock. `sim` runs the core's plant model; `serial` talks to a DAQ bridge (servo_fts.hw).
 Everything here is plain Python (no rclpy), so backends are tested without ROS.
 """
 
@@ -29,7 +30,7 @@ class Backend(Protocol):
 
     def read(self) -> Sample: ...
 
-    def step(self, u: float) -> Sample: ...
+    def step(self, u: float, dt: float | None = None) -> Sample: ...
 
     def set_faults(self, faults: FaultState) -> None: ...
 
@@ -53,9 +54,11 @@ class SimBackend:
     def read(self) -> Sample:
         return self._last
 
-    def step(self, u: float) -> Sample:
-        self.plant.step(u)
-        self._last = self._measure()
+    def step(self, u: float, dt: float | None = None) -> Sample:
+        """Hold `u` for one nominal period, or for `dt` s: the time that really passed in real time."""
+        self.plant.step(u, dt)
+        y_rpm = self.sensor.measure(self.plant.speed_rpm, self.plant.faults, dt)
+        self._last = Sample(self.plant.t, self.plant.theta, y_rpm / RPM_PER_RAD_S, self.plant.u_applied)
         return self._last
 
     def set_faults(self, faults: FaultState) -> None:

@@ -6,6 +6,14 @@ This is what the ROS `controller` node runs each period, and what the simulator 
 
 * A non-finite measurement never reaches the law: the sample is skipped and the last output
   held (`ControlOutput.valid` is False); the node decides when holding becomes a timeout.
+* The sample interval may vary (a real-time loop runs late, or a sample is lost): `step` takes
+  the measured interval and every law integrates and differentiates over it. Assuming the
+  nominal period instead over-estimates x2 by the ratio of the two, and the equivalent control
+  of the model-based laws feeds x2 back with gain (a1 - lam)/g, i.e. a loop gain of about 0.98 at
+  the nominal period: a loop running 2 % slower than assumed already has a loop gain above one
+  and falls into a full-range oscillation through the input limit (issue 8's smc_sign/adftsmc1
+  case). The interval is bounded to [min_dt_factor, max_dt_factor] x dt; a longer gap re-seeds
+  the differentiator (nothing is differenced across it) and integrates only max_dt_factor x dt.
 * Switching laws (`switch`) is bumpless: the new law's state is seeded from the last applied
   voltage (`ControlLaw.handover`) and whatever step remains decays with `handover_tau`.
 """
@@ -43,8 +51,13 @@ class ControllerConfig:
     dt: float = 1e-3  # s
     handover_tau: float = 0.05  # s, decay of the residual voltage step after a switch
     differentiator: DifferentiatorParams = DifferentiatorParams()
+    min_dt_factor: float = 0.25  # 1, shortest sample interval used, in nominal periods
+    max_dt_factor: float = 5.0  # 1, longest one; beyond it the sample follows a gap
 
     def __post_init__(self) -> None:
+        if not (0.0 < self.min_dt_factor <= 1.0 <= self.max_dt_factor <= 100.0):
+            raise ValueError("dt factors: need 0 < min_dt_factor <= 1 <= max_dt_factor <= 100, got "
+                             f"{self.min_dt_factor!r}, {self.max_dt_factor!r}")
         if not (math.isfinite(self.u_limit) and 0.0 < self.u_limit <= 24.0):
             raise ValueError(f"u_limit: must be in (0, 24] V, got {self.u_limit!r}")
         if not (math.isfinite(self.dt) and self.dt > 0.0):
@@ -60,6 +73,7 @@ class SpeedController:
         self.law: ControlLaw = make_law(config.law, gains, self.params, config.u_limit)
         self._diff = make_differentiator(config.differentiator, config.dt)
         self._decay = math.exp(-config.dt / config.handover_tau) if config.handover_tau > 0 else 0.0
+        self.gaps = 0  # samples that followed a gap longer than max_dt_factor periods
         self.reset()
 
     def reset(self) -> None:
@@ -108,16 +122,34 @@ class SpeedController:
         self.law = new_law
         self._offset = self.u_last - self._limit(probe) if last is not None else 0.0
 
-    def step(self, y_rpm: float, r_rpm: float) -> ControlOutput:
+    def step(self, y_rpm: float, r_rpm: float, dt: float | None = None) -> ControlOutput:
+        """One control period: `y_rpm` measured `dt` s after the previous sample (None = nominal)."""
         y_rpm, r_rpm = float(y_rpm), float(r_rpm)
         if not (math.isfinite(y_rpm) and math.isfinite(r_rpm)):
             last = self._last
             held = ControlOutput(self.u_last, *(last[1:8] if last else (0.0,) * 7), False)
             return held
-        x2 = self._diff.update(y_rpm)
-        out = self.law.step(y_rpm, x2, r_rpm, self.config.dt)
+        cfg = self.config
+        decay = self._decay
+        if dt is None or dt == cfg.dt:
+            dt = cfg.dt
+            x2 = self._diff.update(y_rpm)
+        else:
+            dt = float(dt)
+            if not math.isfinite(dt) or dt > cfg.max_dt_factor * cfg.dt:
+                # A gap: a difference across it is no derivative of anything the law can act on.
+                self.gaps += 1
+                x2 = self._diff.value
+                self._diff.reset(y_rpm, x2)
+                dt = cfg.max_dt_factor * cfg.dt
+            else:
+                dt = max(dt, cfg.min_dt_factor * cfg.dt)
+                x2 = self._diff.update(y_rpm, dt)
+            if cfg.handover_tau > 0:
+                decay = math.exp(-dt / cfg.handover_tau)
+        out = self.law.step(y_rpm, x2, r_rpm, dt)
         u = self._limit(self._limit(out.u) + self._offset)
-        self._offset *= self._decay
+        self._offset *= decay
         if not math.isfinite(u):
             u = 0.0
         result = ControlOutput(u, out.s, out.s_dot, out.u_eq, out.u_sw, out.eta_hat, y_rpm, x2, True)

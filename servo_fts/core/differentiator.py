@@ -37,6 +37,7 @@ class DifferentiatorParams:
 
 class FilteredDerivative:
     def __init__(self, bandwidth: float, dt: float):
+        self._N = bandwidth
         self._a = math.exp(-bandwidth * dt)
         self._dt = dt
         self._prev: float | None = None
@@ -46,12 +47,18 @@ class FilteredDerivative:
         self._prev = y
         self.value = dy
 
-    def update(self, y: float) -> float:
+    def update(self, y: float, dt: float | None = None) -> float:
+        """The estimate after sample `y`, taken `dt` s (default: the nominal period) after the last."""
+        a = self._a
+        if dt is None:
+            dt = self._dt
+        elif dt != self._dt:
+            a = math.exp(-self._N * dt)
         if self._prev is None:
             self._prev = y
-        raw = (y - self._prev) / self._dt
+        raw = (y - self._prev) / dt
         self._prev = y
-        self.value = self._a * self.value + (1.0 - self._a) * raw
+        self.value = a * self.value + (1.0 - a) * raw
         return self.value
 
 
@@ -69,14 +76,17 @@ class LevantDifferentiator:
         self._z0 = y
         self.value = dy
 
-    def update(self, y: float) -> float:
+    def update(self, y: float, dt: float | None = None) -> float:
+        """The estimate after sample `y`, taken `dt` s (default: the nominal period) after the last."""
+        if dt is None:
+            dt = self._dt
         if self._z0 is None:
             self._z0 = y
         err = self._z0 - y
         sgn = float(err > 0.0) - float(err < 0.0)
         dz0 = -1.5 * self._sqrtL * math.sqrt(abs(err)) * sgn + self.value
-        self.value += -1.1 * self._L * sgn * self._dt
-        self._z0 += dz0 * self._dt
+        self.value += -1.1 * self._L * sgn * dt
+        self._z0 += dz0 * dt
         return self.value
 
 

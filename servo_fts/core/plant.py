@@ -152,7 +152,8 @@ class PMSPlant:
             raise ValueError(f"dt: must be a positive finite number of seconds, got {dt!r}")
         self.params = params or PMSParams()
         self.dt = dt
-        self._cache: dict[tuple[float, str], tuple[tuple[float, ...], tuple[float, ...]]] = {}
+        self._cache: dict[tuple, tuple[tuple[float, ...], tuple[float, ...]]] = {}
+        self._carry = 0.0  # s, what the 1 us grid has not yet applied of variable steps
         self.faults = faults or FaultState()
         self.reset()
 
@@ -170,16 +171,20 @@ class PMSPlant:
     @faults.setter
     def faults(self, value: FaultState) -> None:
         self._faults = value
-        key = (value.eta, value.component_model)  # all that (Ad, Bd) depend on
+        # Plain floats: at 1 kHz numpy's per-call overhead on 2x2 arrays would dominate.
+        (self._a00, self._a01, self._a10, self._a11), (self._b00, self._b01, self._b10, self._b11) = \
+            self._exact(value)
+
+    def _exact(self, value: FaultState) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        key = (value.eta, value.component_model, "nominal")
         coeffs = self._cache.get(key)
         if coeffs is None:
-            if len(self._cache) > 256:  # an eta ramp makes a new key every sample
+            if len(self._cache) > 1024:  # an eta ramp makes a new key every sample
                 self._cache.clear()
             Ad, Bd = discretize(self.params, value, self.dt)
             coeffs = (tuple(Ad.ravel().tolist()), tuple(Bd.ravel().tolist()))
             self._cache[key] = coeffs
-        # Plain floats: at 1 kHz numpy's per-call overhead on 2x2 arrays would dominate.
-        (self._a00, self._a01, self._a10, self._a11), (self._b00, self._b01, self._b10, self._b11) = coeffs
+        return coeffs
 
     def disturbance_torque(self, t: float) -> float:
         """Bounded, zero-mean torque disturbance d(x,t) (N m), held over a sample."""
@@ -188,18 +193,46 @@ class PMSPlant:
             return 0.0
         return p.ripple_torque * math.sin(2.0 * math.pi * p.ripple_hz * t)
 
-    def step(self, u_cmd: float) -> None:
-        """Advance one sample with the command held; `u_applied` is what the amplifier saw."""
+    def step(self, u_cmd: float, dt: float | None = None) -> None:
+        """Advance one sample with the command held; `u_applied` is what the amplifier saw.
+
+        `dt` (s) is the length of this sample when it is not the nominal one: a real-time loop
+        that runs late holds the input longer, and the motor keeps turning meanwhile. It is
+        discretized exactly too, on a 1 us grid (the rounding is carried, so time does not drift).
+        """
+        a00, a01, a10, a11, b00, b01, b10, b11 = self._a00, self._a01, self._a10, self._a11, \
+            self._b00, self._b01, self._b10, self._b11
+        if dt is not None and dt != self.dt:
+            if not (dt > 0.0 and math.isfinite(dt)):
+                raise ValueError(f"dt: must be a positive finite number of seconds, got {dt!r}")
+            us = max(1, round((dt + self._carry) * 1e6))
+            self._carry += dt - us * 1e-6
+            dt = us * 1e-6
+            (a00, a01, a10, a11), (b00, b01, b10, b11) = self._coefficients(self._faults, us)
+        else:
+            dt = self.dt
         u = actuator_output(u_cmd, self.params, self._faults)
         tau = self.disturbance_torque(self.t)
         w, i = self.omega, self.current
-        w_next = self._a00 * w + self._a01 * i + self._b00 * u + self._b01 * tau
-        i_next = self._a10 * w + self._a11 * i + self._b10 * u + self._b11 * tau
+        w_next = a00 * w + a01 * i + b00 * u + b01 * tau
+        i_next = a10 * w + a11 * i + b10 * u + b11 * tau
         # Trapezoidal angle: exact enough for a position readout; speed is what is controlled.
-        self.theta += 0.5 * (w + w_next) * self.dt
+        self.theta += 0.5 * (w + w_next) * dt
         self.omega, self.current = w_next, i_next
         self.u_applied = u
-        self.t += self.dt
+        self.t += dt
+
+    def _coefficients(self, faults: FaultState, us: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(Ad, Bd) flattened for a step of `us` microseconds, cached per fault state."""
+        key = (faults.eta, faults.component_model, us)
+        coeffs = self._cache.get(key)
+        if coeffs is None:
+            if len(self._cache) > 1024:  # late ticks of every length
+                self._cache.clear()
+            Ad, Bd = discretize(self.params, faults, us * 1e-6)
+            coeffs = (tuple(Ad.ravel().tolist()), tuple(Bd.ravel().tolist()))
+            self._cache[key] = coeffs
+        return coeffs
 
     @property
     def speed_rpm(self) -> float:
@@ -252,9 +285,13 @@ class SpeedSensor:
             return faults.sensor_stuck
         return faults.sensor_gain * speed_rpm + faults.sensor_bias + self._next_noise()
 
-    def filter(self, raw_rpm: float) -> float:
-        self.filtered += self._alpha * (raw_rpm - self.filtered)
+    def filter(self, raw_rpm: float, dt: float | None = None) -> float:
+        """One filter step over the nominal sample, or over `dt` s (a late real-time tick)."""
+        alpha = self._alpha
+        if dt is not None and dt != self.dt and self.params.filter_rad_s > 0:
+            alpha = -math.expm1(-self.params.filter_rad_s * dt)
+        self.filtered += alpha * (raw_rpm - self.filtered)
         return self.filtered
 
-    def measure(self, speed_rpm: float, faults: FaultState) -> float:
-        return self.filter(self.raw(speed_rpm, faults))
+    def measure(self, speed_rpm: float, faults: FaultState, dt: float | None = None) -> float:
+        return self.filter(self.raw(speed_rpm, faults), dt)

@@ -1,0 +1,245 @@
+"""Loss-of-control supervision: when a law stops controlling, say so and hand over (or stop).
+
+The model is ros2_control's fallback controllers: the controller runs a primary law; when the
+supervisor sees that the loop has lost control it hands over, bumplessly, to a fallback law
+(default `pi`), and when the fallback loses control as well the output goes to 0 V and stays
+there until a person asks for something else. It never silently keeps a law that lost control.
+
+Evidence of lost control, each on sample time (so it works in lock-step and in real time), with
+e = y - r (rpm) and u the limited output (V):
+
+* **wrong-way saturation**: u at its limit pushing the error further (sign u = sign e, e.g. too
+  fast and +u_limit) with |e| > error_rpm, held for wrong_way_s. A law in control never pushes
+  a large error the wrong way at full input; the full-range oscillation of issue 8 does at once.
+* **reversal**: the speed has the opposite sign to a set point of at least reversal_rpm, beyond
+  reversal_rpm, and moves away from the set point, held for reversal_s.
+* **error growing while saturated**: u at its limit all along while |e| > error_rpm grew by more
+  than error_rpm within grow_window_s.
+* **sliding variable diverging**: |s| (the variable the law drives to zero) grew by a factor of
+  more than diverge_factor within grow_window_s while saturated, |e| > error_rpm and |e| not
+  shrinking (a start-up transient saturates with a large |s| too, but its error shrinks).
+* **saturation held**: u at one limit for longer than saturation_s (a set point the loop cannot
+  reach, or a law that sticks at a rail).
+
+Units are stated per field; defaults are chosen from the retuned laws' largest healthy
+transients (a 0 -> 1800 rpm start saturates for about 0.3 s, error always shrinking).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Any
+
+from servo_fts.core.controller import ControlOutput, SpeedController
+from servo_fts.core.params import spec, validate_dataclass
+from servo_fts.core.plant import PMSParams
+
+
+class Mode(IntEnum):
+    PRIMARY = 0  # the configured law runs
+    FALLBACK = 1  # the fallback law runs after the primary lost control
+    STOPPED = 2  # both lost control (or no fallback): 0 V until reset
+
+
+@dataclass(frozen=True)
+class SupervisorParams:
+    enabled: bool = True
+    error_rpm: float = field(default=150.0, metadata=spec("rpm", 1.0, 5000.0, "an error this large is significant"))
+    wrong_way_s: float = field(default=0.03, metadata=spec("s", 0.0, 10.0, "wrong-way saturation held this long"))
+    reversal_rpm: float = field(default=100.0, metadata=spec("rpm", 1.0, 5000.0, "speed against the set point"))
+    reversal_s: float = field(default=0.02, metadata=spec("s", 0.0, 10.0, "reversal held this long"))
+    grow_window_s: float = field(default=0.2, metadata=spec("s", 0.01, 10.0, "window of the growth tests"))
+    diverge_factor: float = field(default=4.0, metadata=spec("1", 1.1, 1e6, "growth of |s| that is divergence"))
+    saturation_s: float = field(default=2.0, metadata=spec("s", 0.05, 600.0, "longest saturation accepted"))
+    saturation_fraction: float = field(default=0.98, metadata=spec("1", 0.5, 1.0, "|u| >= this x u_limit"))
+
+    def __post_init__(self) -> None:
+        validate_dataclass(self, prefix="supervisor.")
+
+
+@dataclass(frozen=True)
+class Verdict:
+    lost: bool
+    reason: str = ""
+
+
+class LossOfControlDetector:
+    """Watches one law: feed every valid sample to `update`; it returns when control is lost."""
+
+    def __init__(self, params: SupervisorParams | None = None):
+        self.params = params or SupervisorParams()
+        self.reset()
+
+    def reset(self) -> None:
+        self._wrong_since = math.nan
+        self._rev_since = math.nan
+        self._sat_since = math.nan
+        self._hist: deque[tuple[float, float, float]] = deque()  # (t, |e|, |s|) while saturated
+        self._prev_abs_e = math.nan
+        self._sat_positive = False
+
+    def update(self, t: float, y: float, r: float, u: float, s: float, u_limit: float) -> Verdict:
+        p = self.params
+        if not p.enabled:
+            return Verdict(False)
+        e = y - r
+        sat = abs(u) >= p.saturation_fraction * u_limit
+        # wrong-way saturation
+        if sat and abs(e) > p.error_rpm and (u > 0.0) == (e > 0.0):
+            if math.isnan(self._wrong_since):
+                self._wrong_since = t
+            if t - self._wrong_since >= p.wrong_way_s:
+                return Verdict(True, f"wrong-way saturation: u = {u:+.2f} V with error {e:+.0f} rpm "
+                                     f"for {t - self._wrong_since:.3f} s")
+        else:
+            self._wrong_since = math.nan
+        # reversal against the set point, moving away from it
+        moving_away = abs(e) > self._prev_abs_e
+        self._prev_abs_e = abs(e)
+        if abs(r) >= p.reversal_rpm and y * r < 0.0 and abs(y) > p.reversal_rpm and moving_away:
+            if math.isnan(self._rev_since):
+                self._rev_since = t
+            if t - self._rev_since >= p.reversal_s:
+                return Verdict(True, f"reversal: {y:+.0f} rpm against a set point of {r:+.0f} rpm")
+        else:
+            self._rev_since = math.nan
+        # saturation held (at one rail: a bang-bang law is not "held"), growth while saturated
+        if not sat or (u > 0.0) != self._sat_positive:
+            self._sat_since = math.nan
+            self._hist.clear()
+        if not sat:
+            return Verdict(False)
+        self._sat_positive = u > 0.0
+        if math.isnan(self._sat_since):
+            self._sat_since = t
+        if t - self._sat_since > p.saturation_s:
+            return Verdict(True, f"saturated at {u:+.2f} V for {t - self._sat_since:.2f} s "
+                                 f"(error {e:+.0f} rpm)")
+        hist = self._hist
+        hist.append((t, abs(e), abs(s) if math.isfinite(s) else math.inf))
+        while hist and t - hist[0][0] > p.grow_window_s:
+            hist.popleft()
+        t0, e0, s0 = hist[0]
+        if abs(e) > p.error_rpm and t - t0 > 0.5 * p.grow_window_s:
+            if abs(e) - e0 > p.error_rpm:
+                return Verdict(True, f"error grew from {e0:.0f} to {abs(e):.0f} rpm in {t - t0:.2f} s "
+                                     "while saturated")
+            if s0 > 0.0 and hist[-1][2] > p.diverge_factor * s0 and abs(e) >= e0:
+                return Verdict(True, f"sliding variable diverging: |s| x{hist[-1][2] / s0:.1f} in "
+                                     f"{t - t0:.2f} s while saturated")
+        return Verdict(False)
+
+
+class Supervisor:
+    """The mode machine: PRIMARY -> FALLBACK -> STOPPED, each step on a `LossOfControlDetector` verdict."""
+
+    def __init__(self, params: SupervisorParams | None = None, has_fallback: bool = True):
+        self.params = params or SupervisorParams()
+        self.detector = LossOfControlDetector(self.params)
+        self.has_fallback = has_fallback
+        self.mode = Mode.PRIMARY
+        self.reason = ""
+        self.events: list[tuple[float, Mode, str]] = []
+
+    def rearm(self, has_fallback: bool | None = None) -> None:
+        """A person chose a law again: supervise it from scratch."""
+        if has_fallback is not None:
+            self.has_fallback = has_fallback
+        self.mode = Mode.PRIMARY
+        self.reason = ""
+        self.detector.reset()
+
+    def update(self, t: float, y: float, r: float, u: float, s: float, u_limit: float) -> Mode | None:
+        """Feed one sample; returns the new mode when it changes, else None."""
+        if self.mode == Mode.STOPPED:
+            return None
+        verdict = self.detector.update(t, y, r, u, s, u_limit)
+        if not verdict.lost:
+            return None
+        self.mode = Mode.FALLBACK if (self.mode == Mode.PRIMARY and self.has_fallback) else Mode.STOPPED
+        self.reason = verdict.reason
+        self.events.append((t, self.mode, verdict.reason))
+        self.detector.reset()
+        return self.mode
+
+
+class SupervisedController:
+    """A `SpeedController` under a `Supervisor`: the primary law, the fallback law, then 0 V.
+
+    `step` is what the ROS controller runs each sample; `mode` says which of the three it is in.
+    """
+
+    def __init__(self, ctrl: SpeedController, fallback_law: str | None, fallback_gains: Any,
+                 params: SupervisorParams | None = None):
+        self.ctrl = ctrl
+        self.fallback_law = fallback_law
+        self.fallback_gains = fallback_gains
+        self.supervisor = Supervisor(params, self._has_fallback())
+
+    def _has_fallback(self) -> bool:
+        return self.fallback_law is not None and self.fallback_law != self.ctrl.name
+
+    @property
+    def mode(self) -> Mode:
+        return self.supervisor.mode
+
+    def rearm(self) -> None:
+        """The configured law was chosen again (a parameter change, an activation)."""
+        self.supervisor.rearm(self._has_fallback())
+
+    def step(self, t: float, y_rpm: float, r_rpm: float, dt: float | None = None) -> ControlOutput:
+        if self.supervisor.mode == Mode.STOPPED:
+            out = self.ctrl.step(y_rpm, r_rpm, dt)  # keeps the estimator states current for a restart
+            self.ctrl.u_last = 0.0
+            return out._replace(u=0.0)
+        out = self.ctrl.step(y_rpm, r_rpm, dt)
+        if not out.valid:
+            return out
+        changed = self.supervisor.update(t, out.x1, r_rpm, out.u, out.s, self.ctrl.config.u_limit)
+        if changed == Mode.FALLBACK:
+            self.ctrl.switch(self.fallback_law, self.fallback_gains)
+        elif changed == Mode.STOPPED:
+            self.ctrl.u_last = 0.0
+            return out._replace(u=0.0)
+        return out
+
+
+def check_gains(law: str, gains: Any, plant: PMSParams, rate_hz: float, u_limit: float,
+                setpoint_rpm: float = 1200.0, params: SupervisorParams | None = None) -> str:
+    """'' when `gains` hold the nominal plant at the configured rate, else why not (one line).
+
+    The check every gain change passes before it reaches a motor: a run of the nominal model
+    (noise, measurement filter, input limit) from rest to the set point, then the full magnet
+    load (eta = 1) switched on at 1.5 s for 1 s. Refused: any loss-of-control verdict of the
+    supervisor in either phase; unloaded, a speed not within 5 % of the set point over
+    1.3-1.5 s, or a steady state that sits at the input limit more than 20 % of the time
+    (bang-bang switching the rig would feel). Under the load only loss of control counts: the
+    traditional SMC's known offset beyond beta/g (docs/campaign.md) is the law, not a fault.
+    """
+    from servo_fts.core.scenario import Scenario
+    from servo_fts.core.simulator import simulate
+
+    r = setpoint_rpm if abs(setpoint_rpm) >= 300.0 else 1200.0
+    sc = Scenario.from_dict({"law": law, "reference": r, "duration": 2.5, "rate_hz": rate_hz, "u_limit": u_limit,
+                             "faults": {"events": [{"t": 1.5, "name": "eta", "value": 1.0}]}})
+    try:
+        res = simulate(sc.with_(gains=gains, plant=plant))
+    except (ArithmeticError, ValueError) as exc:
+        return f"the law's state blew up on the nominal model ({exc})"
+    det = LossOfControlDetector(params)
+    for k in range(len(res.t)):
+        v = det.update(res.t[k], res.y[k], r, res.u[k], res.s[k], u_limit)
+        if v.lost:
+            return f"on the nominal model at {res.t[k]:.2f} s: {v.reason}"
+    window = (res.t > 1.3) & (res.t < 1.5)
+    mean = float(res.speed[window].mean())
+    if abs(mean - r) > 0.05 * abs(r):
+        return f"on the nominal model the speed settles at {mean:.0f} rpm, not within 5 % of {r:.0f} rpm"
+    at_limit = float((abs(res.u[window]) >= 0.98 * u_limit).mean())
+    if at_limit > 0.2:
+        return (f"on the nominal model u sits at the {u_limit:g} V limit {100 * at_limit:.0f} % of the time "
+                "in steady state: bang-bang")
+    return ""
