@@ -52,8 +52,8 @@ def connect(link: str, baud: int, **kw) -> SerialBackend:
     while be.state != "up" and time.monotonic() < deadline:
         be.step(0.0)
         time.sleep(0.01)
-    if be.state != "up":
-        raise SystemExit(f"cannot connect: {be.health()['last_error']}")
+    if be.state != "up" or not be.arm():
+        raise SystemExit(f"cannot connect and arm: {be.health()['last_error']}")
     return be
 
 

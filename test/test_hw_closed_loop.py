@@ -57,6 +57,7 @@ def lockstep_backend(path, **kw):
     (a loaded 2-core box can stall a process for tens of ms)."""
     be = SerialBackend(path, reply_timeout=0.5, hello_timeout=0.5, link_timeout=2.0, **kw)
     assert be.state == "up", be.health()
+    assert be.arm(), be.health()  # connected disarmed; the motor moves only once armed
     return be
 
 
@@ -209,6 +210,7 @@ def connect(path, seconds=5.0, **kw):
         be.step(0.0)
         time.sleep(0.01)
     assert be.state == "up", be.health()
+    assert be.arm(), be.health()
     return be
 
 

@@ -39,6 +39,10 @@ def rig(tmp_path):
         be.step(0.0)
         time.sleep(0.01)
     assert be.state == "up", be.health()
+    assert emu.u_pms == 0.0 and not be.armed_wanted  # connected, never armed by itself
+    be.step(U)
+    assert emu.u_pms == 0.0  # a command before arm() does not move the motor
+    assert be.arm(), be.health()
     yield emu, be
     be.close()
     emu.stop()
@@ -74,7 +78,7 @@ def healthy(emu, be):
         if good or time.monotonic() > deadline:
             break
     h = be.health()
-    keys = ("state", "timeouts", "max_rtt_ms", "last_error", "failed_steps", "crc_errors", "rearms")
+    keys = ("state", "timeouts", "max_rtt_ms", "last_error", "failed_steps", "crc_errors", "disarms")
     assert good, ({k: h[k] for k in keys}, emu.u_pms)
     assert samples[-1].applied_voltage == pytest.approx(U, abs=1e-6)
 
@@ -90,6 +94,10 @@ def assert_zero_within_bound(emu, t_on, what):
 def recover(emu, be):
     samples = drive(be, 3.0, until=lambda s: s.ok)
     assert samples[-1].ok, be.health()
+    # The link is back, but nothing re-arms by itself: 0 V until someone arms.
+    drive(be, 0.2, min_steps=50)
+    assert emu.u_pms == 0.0 and not be.armed_wanted and be.disarm_reason
+    assert be.arm(), be.health()
     healthy(emu, be)
     assert be.health()["reconnects"] >= 1
     assert be.health()["estop_latched"] == 0
@@ -220,14 +228,17 @@ def test_device_vanishes_and_comes_back(rig):
 
 def test_host_stops_stepping(rig):
     """The driver hangs (or dies): the bridge watchdog alone brings the motor to 0 V; on resume
-    the backend sees the bridge's HB_TIMEOUT, counts it and re-arms."""
+    the backend sees the bridge's HB_TIMEOUT, counts it, and stays disarmed until arm()."""
     emu, be = rig
     healthy(emu, be)
     t_on = emu.mark("host pause")
     time.sleep(0.3)
     assert_zero_within_bound(emu, t_on, "host pause")
-    healthy(emu, be)  # re-armed and driving again
-    assert be.health()["bridge_timeouts"] >= 1 and be.health()["rearms"] >= 1
+    drive(be, 0.3, min_steps=100)
+    assert emu.u_pms == 0.0 and not be.armed_wanted, be.health()
+    assert "heartbeat" in be.disarm_reason and be.health()["disarms"] >= 1
+    assert be.arm()
+    healthy(emu, be)  # driving again after the explicit arm
 
 
 def test_estop_and_close(rig):
@@ -257,7 +268,8 @@ def test_no_device_at_start_then_plugged(tmp_path):
     emu = BridgeEmulator(EmulatorConfig(), link=link).start()
     try:
         samples = drive(be, 3.0, until=lambda s: s.ok)
-        assert samples[-1].ok
+        assert samples[-1].ok and emu.u_pms == 0.0  # plugged in: connected, not armed
+        assert be.arm()
         healthy(emu, be)
     finally:
         be.close()
@@ -360,9 +372,10 @@ def test_bridge_estop_held_through_reconnect_then_released(rig):
     healthy(emu, be)
 
 
-def test_arm_nak_on_reconnect_latches_instead_of_retrying(rig, monkeypatch):
+def test_arm_nak_after_reconnect_latches_instead_of_retrying(rig, monkeypatch):
     """A bridge that refuses ARM (NAK BAD_VALUE, button held) without reporting the flag in its
-    status (a v1.0 bridge): the reconnect treats it as e-stop held, not as a link failure."""
+    status (a v1.0 bridge): after a reconnect nothing arms by itself; the operator's arm() is
+    refused, latches as e-stop held, and is not mistaken for a link failure."""
     emu, be = rig
     healthy(emu, be)
     monkeypatch.setattr(emu, "_estop_input", lambda now: emu._disarm(0, now))  # no status bits
@@ -373,6 +386,8 @@ def test_arm_nak_on_reconnect_latches_instead_of_retrying(rig, monkeypatch):
     drive(be, 3.0, until=lambda s: s.ok)
     assert be.state == "up", be.health()
     attempts = be.health()["reconnect_attempts"]
+    assert not be.armed_wanted and emu.u_pms == 0.0
+    assert not be.arm()
     assert_stays_disarmed(emu, be)
     h = be.health()
     assert "NAK BAD_VALUE" in h["estop_reason"] and h["reconnect_attempts"] == attempts

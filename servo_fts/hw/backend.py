@@ -26,10 +26,14 @@ Link supervision and the time to 0 V (defaults in parentheses; docs/serial.md de
 E-stop latch (host side, survives reconnects; only an explicit `arm()` clears it): set by
 `estop()`, by any SAMPLE with the ESTOP or ESTOP_INPUT status bit (including the probation
 samples of a reconnect) and by an ARM NAKed BAD_VALUE (the bridge's e-stop input is held).
-While latched, steps only read (HEARTBEAT) and nothing is armed automatically. The ESTOP the
-host sends itself on link loss does not latch (a new HELLO clears that flag on the bridge);
-automatic re-arming (`auto_arm`) happens only after a link reconnect or a heartbeat-timeout
-disarm (HB_TIMEOUT), never after an e-stop.
+While latched, steps only read (HEARTBEAT). The ESTOP the host sends itself on link loss does
+not latch (a new HELLO clears that flag on the bridge).
+
+Arming: nothing ever arms by itself. The backend connects disarmed (HELLO, probation, read only)
+and arms only when `arm()` is called (the driver does so on lifecycle activate). Anything that
+disarms the bridge -- a link loss and its reconnect, the bridge's heartbeat watchdog (HB_TIMEOUT),
+an e-stop, `disarm()` -- leaves it disarmed: `armed_wanted` turns False with `disarm_reason`,
+steps only read, and the motor stays at 0 V until the next explicit `arm()`.
 
 So with the defaults the PMS input is at 0 V at most 30 ms + 2 x 10 ms + dt + 1 ms = 52 ms after
 a fault when the bridge can still hear the host (it obeys the ESTOP), and at most 50 ms + 1 bridge
@@ -90,7 +94,7 @@ class SerialBackend:
                  sensor: SensorParams | None = None, u_limit: float = 2.5, reply_timeout: float = 0.010,
                  retries: int = 1, link_timeout: float = 0.030, max_failures: int = 3,
                  reconnect_interval: float = 0.2, hello_timeout: float = 0.05, probation: int = 5,
-                 auto_arm: bool = True, faults: FaultState | None = None):
+                 faults: FaultState | None = None):
         for name, v in (("serial.tacho_v_per_krpm", tacho_v_per_krpm), ("serial.amp_gain", amp_gain)):
             if not (math.isfinite(v) and v != 0.0):
                 raise ValueError(f"{name}: must be a finite non-zero number, got {v!r}")
@@ -108,7 +112,9 @@ class SerialBackend:
         self.link_timeout = link_timeout
         self.probation = probation
         self._last_good = time.monotonic()
-        self.reconnect_interval, self.hello_timeout, self.auto_arm = reconnect_interval, hello_timeout, auto_arm
+        self.reconnect_interval, self.hello_timeout = reconnect_interval, hello_timeout
+        self.armed_wanted = False  # arm() succeeded and nothing disarmed the bridge since
+        self.disarm_reason = "not armed yet"
         self.faults = faults or FaultState()
         # The sim sensor's filter, noise-free (the noise is real here); reused for its math.
         sp = sensor or SensorParams()
@@ -134,7 +140,7 @@ class SerialBackend:
         self._prev_status = 0
         self.c = {k: 0 for k in ("frames_tx", "timeouts", "stale_replies", "short_reads", "naks", "failed_steps",
                                  "link_downs", "reconnects", "reconnect_attempts", "bridge_timeouts",
-                                 "estops_sent", "serial_errors", "retries", "rearms", "bad_samples",
+                                 "estops_sent", "serial_errors", "retries", "disarms", "bad_samples",
                                  "estops_observed", "rejected_hellos")}
         self._last_nak: int | None = None  # NAK code of the last exchange (None: no NAK)
         self._bridge_rx_errors = 0
@@ -157,29 +163,27 @@ class SerialBackend:
             self._maybe_reconnect()
         return self._last if self.state == "up" else self._down_sample()
 
-    def step(self, u: float) -> Sample:
+    def step(self, u: float, dt: float | None = None) -> Sample:
+        """One exchange; `dt` is ignored (the rig's motor turns on its own clock)."""
         if self.state == "closed":
             return self._down_sample()
         if self.state == "down" and not self._maybe_reconnect():
             return self._down_sample()
         if not math.isfinite(u):
             u = 0.0  # as the driver does: a non-finite command means 0 V
-        if self._estop_latched:
+        if self._estop_latched or not self.armed_wanted:
             msg = self._request(wire.MsgType.HEARTBEAT, None)
         else:
             msg = self._request(wire.MsgType.SET_VOLTAGE, wire.SetVoltage(self._to_bridge(u)))
             if msg is not None:
                 self._observe_estop(msg)
-            if (msg is not None and self.auto_arm and not self._estop_latched
-                    and not msg.status & wire.Status.ARMED and msg.status & wire.Status.HB_TIMEOUT):
-                # Disarmed by the bridge's watchdog (host paused > heartbeat): re-arm, re-send.
-                self._track_status(msg)
-                self.c["rearms"] += 1
-                armed = self._request(wire.MsgType.ARM, None)
-                if armed is None:
-                    self._check_arm_refused()
-                elif not self._observe_estop(armed):
-                    msg = self._request(wire.MsgType.SET_VOLTAGE, wire.SetVoltage(self._to_bridge(u)))
+                if not msg.status & wire.Status.ARMED:
+                    # Disarmed behind our back (its heartbeat watchdog: the host paused too long):
+                    # stays so until someone arms again.
+                    self._track_status(msg)
+                    why = ("bridge heartbeat timeout" if msg.status & wire.Status.HB_TIMEOUT
+                           else "bridge reports disarmed")
+                    self._lose_arm(self.estop_reason or why)
         if self.state != "up":
             return self._down_sample()
         if msg is None:
@@ -217,13 +221,22 @@ class SerialBackend:
             self._request(wire.MsgType.ESTOP, None)
             self.c["estops_sent"] += 1
 
+    def disarm(self, reason: str = "disarm() requested") -> None:
+        """0 V and disarmed now (ESTOP frame to the bridge), without latching an e-stop: the
+        driver's deactivate. Steps only read until `arm()`."""
+        self._lose_arm(reason)
+        if self.state == "up":
+            self._request(wire.MsgType.ESTOP, None)
+            self.c["estops_sent"] += 1
+
     def arm(self) -> bool:
         """The operator's action: clear the e-stop latch and ARM the bridge. True when the bridge
-        reports ARMED. Refused (False, latched again) while the bridge's e-stop input is held.
-        While the link is down it only clears the latch: the next reconnect arms (if auto_arm)."""
+        reports ARMED. Refused (False, latched again) while the bridge's e-stop input is held,
+        and False while the link is down (nothing arms later by itself)."""
         self._estop_latched = False
         self.estop_reason = ""
         if self.state != "up":
+            self.disarm_reason = "link down: " + self.last_error
             return False
         msg = self._request(wire.MsgType.ARM, None)
         if msg is None:
@@ -231,7 +244,17 @@ class SerialBackend:
             return False
         self._observe_estop(msg)
         self._track_status(msg)
-        return bool(msg.status & wire.Status.ARMED) and not self._estop_latched
+        ok = bool(msg.status & wire.Status.ARMED) and not self._estop_latched
+        if ok:
+            self.armed_wanted = True
+            self.disarm_reason = ""
+        return ok
+
+    def _lose_arm(self, reason: str) -> None:
+        if self.armed_wanted:
+            self.c["disarms"] += 1
+        self.armed_wanted = False
+        self.disarm_reason = reason
 
     def health(self) -> dict[str, float | int | str]:
         d: dict[str, float | int | str] = {"state": self.state, "port": self.port, "baud": self.baud}
@@ -246,6 +269,8 @@ class SerialBackend:
         d["last_error"] = self.last_error
         d["estop_latched"] = int(self._estop_latched)
         d["estop_reason"] = self.estop_reason
+        d["armed"] = int(self.armed_wanted)
+        d["disarm_reason"] = self.disarm_reason
         d["eta_ignored"] = float(self.faults.eta)
         h = self.hello
         d["bridge_id"] = h.bridge_id if h else ""
@@ -325,6 +350,7 @@ class SerialBackend:
         if not self._estop_latched:
             self.estop_reason = reason
         self._estop_latched = True
+        self._lose_arm("e-stop: " + reason)
 
     def _observe_estop(self, m: wire.SampleMsg) -> bool:
         """Latch when the bridge reports an e-stop (ESTOP or its e-stop input). True if it does."""
@@ -446,6 +472,7 @@ class SerialBackend:
         self.state = "down"
         self.c["link_downs"] += 1
         self.last_error = reason
+        self._lose_arm("link down: " + reason)
         self._t_down = time.monotonic()
         if can_send and self._ser is not None:
             try:  # best effort, no reply awaited; the bridge watchdog covers the rest
@@ -505,15 +532,10 @@ class SerialBackend:
                 if probe is None:
                     raise LinkError("probation: " + (self.last_error or "no reply"))
                 self._observe_estop(probe)
-            first = None
-            if self.auto_arm and not self._estop_latched:
-                first = self._exchange(wire.MsgType.ARM, None, wire.MsgType.SAMPLE, self.hello_timeout)
-                if first is None and not self._check_arm_refused():
-                    raise LinkError(self.last_error or "no reply to ARM")
-            if first is None:  # not arming (latched, refused, or auto_arm off): read only
-                first = self._exchange(wire.MsgType.HEARTBEAT, None, wire.MsgType.SAMPLE, self.hello_timeout)
-                if first is None:
-                    raise LinkError(self.last_error or "no reply to HEARTBEAT")
+            # Never armed here: a motor does not move because a process started or a cable came back.
+            first = self._exchange(wire.MsgType.HEARTBEAT, None, wire.MsgType.SAMPLE, self.hello_timeout)
+            if first is None:
+                raise LinkError(self.last_error or "no reply to HEARTBEAT")
         except LinkError as exc:
             self.last_error = str(exc)
             self.state = "down"
