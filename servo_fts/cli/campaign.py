@@ -20,6 +20,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from servo_fts.cli.args import StrictParser, parse_strict, usage_error
+from servo_fts.cli.simulate import UsageError, check_out_dir
 from servo_fts.core import campaign as cc
 from servo_fts.core.gainsets import GAIN_SETS
 from servo_fts.core.laws import LAW_NAMES
@@ -28,7 +30,7 @@ EXIT_USAGE = 2
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="campaign", description=__doc__.split("\n\n")[0],
+    p = StrictParser(prog="campaign", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("out/campaign"), help="output directory (default out/campaign)")
     p.add_argument("--figures", choices=("none", "key", "all"), default="key", help="which figures to draw")
@@ -104,19 +106,19 @@ def draw_figures(specs: list[cc.RunSpec], which: str, out_dir: Path, progress: b
 
 
 def run(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_strict(build_parser(), argv)
     try:
         for gs in args.gain_sets:
             if gs not in GAIN_SETS and not gs.endswith((".yaml", ".yml")):
-                raise ValueError(f"--gain-sets: unknown {gs!r}, expected {GAIN_SETS}")
-        if args.workers < 1:
-            raise ValueError(f"--workers: must be >= 1, got {args.workers}")
+                raise UsageError(f"--gain-sets: unknown {gs!r}, expected {GAIN_SETS} or a .yaml path")
+        if not 1 <= args.workers <= 64:
+            raise UsageError(f"--workers: must be in 1..64, got {args.workers}")
         specs = cc.matrix(args.laws, args.setpoints, args.etas, args.gain_sets)
         for gs in args.gain_sets:
             cc._gains(gs)  # fail early, with the file's name, on a bad gain set
+        check_out_dir(args.out)  # before minutes of runs, not after
     except (ValueError, FileNotFoundError) as exc:
-        print(f"campaign: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return usage_error("campaign", str(exc))
     progress = None
     if not args.no_progress:
         from tqdm import tqdm
@@ -128,9 +130,12 @@ def run(argv: list[str] | None = None) -> int:
     rows = cc.run_campaign(specs, workers=args.workers, progress=progress)
     elapsed = time.perf_counter() - t0
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    write_csv(rows, out / "campaign.csv")
-    (out / "report.md").write_text(cc.report(rows, args.gain_sets) + "\n")
+    try:
+        write_csv(rows, out / "campaign.csv")
+        (out / "report.md").write_text(cc.report(rows, args.gain_sets) + "\n")
+    except OSError as exc:
+        print(f"campaign: error: writing {out}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
     n_div = sum(bool(r["diverged"]) for r in rows)
     print(f"{len(rows)} runs in {elapsed:.2f} s with {args.workers} worker(s) ({n_div} diverged) -> {out}/")
     for gs in args.gain_sets:
@@ -138,7 +143,11 @@ def run(argv: list[str] | None = None) -> int:
             print(f"  [{gs}] {v.key}: {v.verdict} — {v.reason}")
     if args.figures != "none":
         t1 = time.perf_counter()
-        paths = draw_figures(specs, args.figures, out / "figures", not args.no_progress)
+        try:
+            paths = draw_figures(specs, args.figures, out / "figures", not args.no_progress)
+        except OSError as exc:
+            print(f"campaign: error: writing figures to {out / 'figures'}: {exc.strerror or exc}", file=sys.stderr)
+            return 1
         print(f"{len(paths)} figures in {time.perf_counter() - t1:.1f} s -> {out / 'figures'}/")
     return 0
 

@@ -9,7 +9,9 @@ or J_t, d_k and the tacho scale of a real rig from a recorded step response.
 from __future__ import annotations
 
 import argparse
+import io
 import json
+import math
 import sys
 from dataclasses import fields
 from pathlib import Path
@@ -17,9 +19,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from servo_fts.bag.errors import BagError
+from servo_fts.bagfile.errors import BagError
+from servo_fts.cli.args import StrictParser, parse_strict, usage_error
 from servo_fts.core.identify import identify_from_reported
 from servo_fts.core.plant import RPM_PER_RAD_S, PMSParams
+from servo_fts.core.rosyaml import read_text_bounded
 
 
 def _from_series(t: np.ndarray, u: np.ndarray, y: np.ndarray, tacho_guess: float | None,
@@ -30,15 +34,26 @@ def _from_series(t: np.ndarray, u: np.ndarray, y: np.ndarray, tacho_guess: float
     return {k: (float(v) if isinstance(v, (int, float)) else v) for k, v in vars(res).items()}
 
 
+MAX_CSV_BYTES = 64 << 20  # a 1 kHz step response of several minutes is a few MB
+
+
 def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    text = read_text_bounded(path, "--csv", MAX_CSV_BYTES)  # a regular file, bounded: not /dev/zero
     try:
-        data = np.genfromtxt(path, delimiter=",", names=True)
-    except OSError:
-        raise SystemExit(f"identify: cannot read {path}") from None
+        data = np.genfromtxt(io.StringIO(text), delimiter=",", names=True)
+    except ValueError as exc:
+        raise ValueError(f"--csv {path}: not a CSV of numbers: {str(exc).splitlines()[0][:120]}") from None
     for col in ("t", "u", "y"):
         if data.dtype.names is None or col not in data.dtype.names:
-            raise SystemExit(f"identify: {path} needs columns t (s), u (V), y (tacho V); missing {col!r}")
-    return data["t"], data["u"], data["y"]
+            raise ValueError(f"--csv {path} needs columns t (s), u (V), y (tacho V); missing {col!r}")
+    if data.ndim != 1 or data.size < 50:
+        raise ValueError(f"--csv {path}: only {data.size} rows; record at least a second of the step")
+    t, u, y = (np.asarray(data[c], dtype=float) for c in ("t", "u", "y"))
+    if not (np.isfinite(t).all() and np.isfinite(u).all() and np.isfinite(y).all()):
+        raise ValueError(f"--csv {path}: a value that is not a finite number")
+    if not (np.diff(t) > 0).all():
+        raise ValueError(f"--csv {path}: column t must increase strictly")
+    return t, u, y
 
 
 def unfilter(y: np.ndarray, corner_rad_s: float, dt: float) -> np.ndarray:
@@ -54,8 +69,8 @@ def unfilter(y: np.ndarray, corner_rad_s: float, dt: float) -> np.ndarray:
 
 def _read_bag(path: Path, corner_rad_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(t s, applied voltage V, measured speed rad/s, encoder angle rad) of an open-loop step bag."""
-    from servo_fts.bag import decode
-    from servo_fts.bag.reader import BagReader
+    from servo_fts.bagfile import cdr as decode
+    from servo_fts.bagfile.reader import BagReader
 
     with BagReader(path) as r:
         missing = [t for t in ("/applied_voltage", "/joint_states") if t not in r.topics]
@@ -77,7 +92,7 @@ def _read_bag(path: Path, corner_rad_s: float) -> tuple[np.ndarray, np.ndarray, 
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="identify", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap = StrictParser(prog="identify", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     src = ap.add_mutually_exclusive_group()
     src.add_argument("--from", dest="source", choices=["reported"], default="reported",
                      help="identify from the thesis's reported results (default)")
@@ -87,7 +102,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--filter-rad-s", type=float, default=250.0,
                     help="--bag: the driver's sensor.filter_rad_s, undone before fitting (0 = none)")
     ap.add_argument("--out", type=Path, help="write the result as YAML (plant parameters)")
-    args = ap.parse_args(argv)
+    args = parse_strict(ap, argv)
+    if args.tacho_guess is not None and not (math.isfinite(args.tacho_guess) and args.tacho_guess > 0):
+        return usage_error("identify", f"--tacho-guess: must be a positive finite V/krpm, got {args.tacho_guess}")
+    if not (math.isfinite(args.filter_rad_s) and 0.0 <= args.filter_rad_s <= 1e5):
+        return usage_error("identify", f"--filter-rad-s: must be in [0, 1e5] rad/s, got {args.filter_rad_s}")
+    if args.out is not None and args.out.is_dir():
+        return usage_error("identify", f"--out: {args.out} is a directory")
     try:
         if args.csv is not None:
             result = _from_series(*_read_csv(args.csv), args.tacho_guess)
@@ -101,8 +122,9 @@ def main(argv: list[str] | None = None) -> int:
         else:
             result = identify_from_reported().as_dict()
     except (ValueError, OSError, BagError) as exc:
-        print(f"identify: {exc}", file=sys.stderr)
-        return 2
+        return usage_error("identify", str(exc))
+    except (FloatingPointError, np.linalg.LinAlgError) as exc:  # data a fit cannot use
+        return usage_error("identify", f"the step response cannot be fitted: {exc}")
     print(json.dumps(result, indent=2))
     if args.out is not None:
         plant_fields = {f.name for f in fields(PMSParams)}
@@ -111,8 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             args.out.write_text(yaml.safe_dump(doc, sort_keys=False))
         except OSError as exc:
-            print(f"identify: cannot write {args.out}: {exc.strerror}", file=sys.stderr)
-            return 2
+            return usage_error("identify", f"--out: cannot write {args.out}: {exc.strerror}")
     return 0
 
 

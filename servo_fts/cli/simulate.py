@@ -19,19 +19,21 @@ import argparse
 import csv
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from servo_fts.cli.args import StrictParser, one_line, parse_strict, usage_error
 from servo_fts.core.gainsets import load_gain_set
 from servo_fts.core.laws import LAW_NAMES, make_gains
 from servo_fts.core.metrics import Metrics, metrics_of
+from servo_fts.core.rosyaml import read_text_bounded, resolve_scalar, safe_load_text, short_repr
 from servo_fts.core.scenario import Scenario
 from servo_fts.core.simulator import TRACES, SimResult, simulate
 
 OUTPUTS = ("timeseries.csv", "figure.png", "metrics.json")
+SS_WINDOW_S = 0.5  # s, the steady-state window of metrics_of (compute_metrics' ss_window)
 EXIT_USAGE = 2
 EXIT_FAILED = 1
 
@@ -41,7 +43,7 @@ class UsageError(ValueError):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="simulate", description=__doc__.split("\n\n")[0],
+    p = StrictParser(prog="simulate", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", type=Path, help="YAML or JSON scenario file (Scenario.from_dict fields)")
     p.add_argument("--law", help=f"control law, one of {', '.join(LAW_NAMES)} (default adftsmc2)")
@@ -62,33 +64,44 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _load_file(path: Path) -> dict[str, Any]:
+    """The scenario file, read with bounded size (and, for YAML, bounded depth and no aliases)."""
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise UsageError(f"--scenario: cannot read {path}: {exc.strerror}") from None
-    try:
-        doc = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
-    except (json.JSONDecodeError, yaml.YAMLError) as exc:
-        raise UsageError(f"--scenario: {path} is not valid {'JSON' if path.suffix == '.json' else 'YAML'}: "
-                         f"{str(exc).splitlines()[0]}") from None
+        text = read_text_bounded(path, "--scenario")
+    except (OSError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    if path.suffix == ".json":
+        try:
+            doc = json.loads(text)
+        except (json.JSONDecodeError, RecursionError) as exc:
+            raise UsageError(f"--scenario: {path} is not valid JSON: {one_line(str(exc), 120)}") from None
+    else:
+        doc = safe_load_text(text, "--scenario", path)
     if doc is None:
         return {}
     if not isinstance(doc, dict):
         raise UsageError(f"--scenario: {path} must hold a mapping of scenario fields")
+    _check_keys(doc, "")
     return doc
+
+
+def _check_keys(node: Any, where: str) -> None:
+    """Every mapping key a name (YAML also allows numbers, null, ...: field names never are)."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            if not isinstance(k, str):
+                raise UsageError(f"--scenario: {where}{short_repr(k)}: a field name must be a string")
+            _check_keys(v, f"{where}{k}.")
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            _check_keys(v, f"{where}[{i}].")
 
 
 def _parse_gain(item: str) -> tuple[str, Any]:
     name, sep, value = item.partition("=")
     if not sep or not name:
         raise UsageError(f"--gain: expected NAME=VALUE, got {item!r}")
-    v = yaml.safe_load(value)  # numbers (incl. .nan, 1e5), bools, strings
-    if isinstance(v, str):
-        try:
-            v = float(v)  # "nan", "inf"
-        except ValueError:
-            pass
-    return name.strip(), v
+    # A value means what it would in a gain file (rcl's typing: 1e5 and .nan are numbers, yes a bool).
+    return name.strip(), resolve_scalar(value.strip())
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
@@ -98,13 +111,15 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         d["law"] = args.law
     law = d.get("law", "adftsmc2")
     if not isinstance(law, str) or law not in LAW_NAMES:
-        raise UsageError(f"law: unknown law {law!r}, expected one of {', '.join(LAW_NAMES)}")
-    file_gains = d.get("gains") or {}
+        raise UsageError(f"law: unknown law {short_repr(law)}, expected one of {', '.join(LAW_NAMES)}")
+    file_gains = d.get("gains")
+    if file_gains is None:
+        file_gains = {}
     if not isinstance(file_gains, dict):
         raise UsageError("gains: expected a mapping of gain names to values")
     overrides = dict(file_gains)
     overrides.update(_parse_gain(g) for g in args.gain)
-    base = load_gain_set(args.gains or "retuned")[law]
+    base = load_gain_set(args.gains if args.gains is not None else "retuned")[law]
     d["gains"] = make_gains(law, overrides, base=base)
     if args.setpoint is not None:
         d["reference"] = args.setpoint
@@ -141,26 +156,49 @@ def _json_safe(d: dict[str, Any]) -> dict[str, Any]:
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
 
 
+def check_out_dir(out: Path, flag: str = "--out") -> None:
+    """Create `out` and prove it writable before the run, so no computed result is lost to a bad path."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".write_test_{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except FileExistsError:
+        raise UsageError(f"{flag}: {out} exists and is not a directory") from None
+    except OSError as exc:
+        raise UsageError(f"{flag}: cannot write to {out}: {exc.strerror}") from None
+
+
 def run(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_strict(build_parser(), argv)
+    out: Path = args.out
     try:
         sc = scenario_from_args(args)
+        # The metrics need a steady-state window after the transient; refuse before the run.
+        if sc.duration <= SS_WINDOW_S + 2.0 / sc.rate_hz:
+            raise UsageError(f"duration: {sc.duration:g} s is too short; the metrics need more than the "
+                             f"{SS_WINDOW_S:g} s steady-state window")
+        wanted = [n for n in OUTPUTS if not (args.no_figure and n == "figure.png")]
+        existing = [n for n in wanted if (out / n).exists()]
+        if existing and not args.overwrite:
+            raise UsageError(f"--out: {out / existing[0]} exists; pass --overwrite to replace it")
+        check_out_dir(out)
     except (ValueError, FileNotFoundError) as exc:
-        print(f"simulate: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    out: Path = args.out
-    wanted = [n for n in OUTPUTS if not (args.no_figure and n == "figure.png")]
-    existing = [n for n in wanted if (out / n).exists()]
-    if existing and not args.overwrite:
-        print(f"simulate: error: --out: {out / existing[0]} exists; pass --overwrite to replace it", file=sys.stderr)
-        return EXIT_USAGE
+        return usage_error("simulate", str(exc))
     try:
         result = simulate(sc)
     except (FloatingPointError, OverflowError) as exc:
-        print(f"simulate: error: the closed loop diverged: {exc}", file=sys.stderr)
+        print(f"simulate: error: the closed loop diverged: {one_line(str(exc))}", file=sys.stderr)
         return EXIT_FAILED
     m = metrics_of(result)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        return _write_outputs(sc, result, m, out, args.no_figure)
+    except OSError as exc:  # e.g. the disk filled up during the run
+        print(f"simulate: error: writing {out}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_FAILED
+
+
+def _write_outputs(sc: Scenario, result: SimResult, m: Metrics, out: Path, no_figure: bool) -> int:
     write_csv(result, out / "timeseries.csv")
     gains = {k: v for k, v in vars(sc.gains).items()}
     doc = {"scenario": {"law": sc.law, "gains": gains, "setpoint": sc.reference.final(), "duration": sc.duration,
@@ -169,7 +207,7 @@ def run(argv: list[str] | None = None) -> int:
                         "eta_initial": sc.faults.initial.eta},
            "metrics": _json_safe(m.as_dict()), "units": Metrics.UNITS}
     (out / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
-    if not args.no_figure:
+    if not no_figure:
         from servo_fts.core.figures import plot_run
 
         title = f"{sc.law}, {sc.reference.final():g} rpm, η = {sc.faults.state_at(sc.duration).eta:g}"

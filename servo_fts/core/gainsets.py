@@ -4,7 +4,11 @@ both `--params-file` for the controller node and the input of the simulator and 
     controller:
       ros__parameters:
         controller_type: adftsmc2
-        adftsmc2: {kp: 30.0, ...}
+        adftsmc2: {kp: 30.0, ...}        # or, the same parameter: adftsmc2.kp: 30.0
+
+Every reader (controller `-p gain_set:=`, `simulate --gains`, `campaign --gain-sets`,
+`experiment --gain-set`) goes through `load_gain_set`, which reads the file the way rcl reads a
+`--params-file` (servo_fts.core.rosyaml): one file, one meaning.
 """
 
 from __future__ import annotations
@@ -12,12 +16,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from servo_fts.core.laws import LAW_NAMES, make_gains
+from servo_fts.core.rosyaml import read_params, read_yaml_bounded, short_repr
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
 GAIN_SETS = ("thesis", "retuned")
+DEFAULT_GAIN_SET = "retuned"  # the controller's gain_set default
 
 
 def config_dir() -> Path:
@@ -33,43 +37,65 @@ def config_dir() -> Path:
 
 
 def gain_set_path(name_or_path: str) -> Path:
+    """The file of a named gain set, or `name_or_path` itself when it is a .yaml/.yml path."""
+    if not isinstance(name_or_path, (str, Path)):
+        raise ValueError(f"gain set: expected a name or a path, got {short_repr(name_or_path)}")
     p = Path(name_or_path)
     if p.suffix in (".yaml", ".yml"):
         return p
     if name_or_path not in GAIN_SETS:
-        raise ValueError(f"gain set: unknown {name_or_path!r}, expected one of {GAIN_SETS} or a .yaml path")
+        raise ValueError(f"gain set: unknown {short_repr(name_or_path)}, expected one of {GAIN_SETS} or a .yaml path")
     return config_dir() / f"gains_{name_or_path}.yaml"
 
 
 def read_yaml(path: Path, what: str) -> Any:
-    """A YAML document; FileNotFoundError / ValueError with a one-line reason naming `what`."""
-    try:
-        return yaml.safe_load(Path(path).read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{what} not found: {path}") from None
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{path}: not valid YAML: {exc}") from None
+    """A YAML document read with bounded size, depth and no aliases (servo_fts.core.rosyaml).
+
+    FileNotFoundError / ValueError with a one-line reason naming `what` and the file."""
+    return read_yaml_bounded(path, what)
 
 
 def read_params_file(path: Path, node: str = "controller") -> dict[str, Any]:
-    """The ros__parameters mapping of `node` (or of '/**') in a ROS 2 params file."""
-    doc = read_yaml(path, "gain set file")
-    if not isinstance(doc, dict):
-        raise ValueError(f"{path}: expected a mapping of node names")
-    for key in (node, "/" + node, "/**"):
-        if isinstance(doc.get(key), dict) and isinstance(doc[key].get("ros__parameters"), dict):
-            return doc[key]["ros__parameters"]
-    raise ValueError(f"{path}: no '{node}: ros__parameters:' section")
+    """The parameters of `node` in a ROS 2 params file, flat (`adftsmc2.p1`), typed as rcl types them.
+
+    Sections for `node`, `/node`, `/*` and `/**` are merged in file order, as `--params-file`
+    does; nested mappings and dotted names are the same parameter."""
+    return read_params(path, node, "gain set file")
+
+
+def gain_params(params: dict[str, Any], path: Any = "gain set") -> dict[str, dict[str, Any]]:
+    """law -> {gain: value} of flat gain-set parameters; anything but controller_type and
+    <law>.<gain> is refused by name (a gain set means the same wherever it is read)."""
+    per_law: dict[str, dict[str, Any]] = {law: {} for law in LAW_NAMES}
+    for name, value in params.items():
+        if name == "controller_type":
+            if not isinstance(value, str) or value not in LAW_NAMES:
+                raise ValueError(f"{path}: controller_type: unknown law {short_repr(value)}, expected one of "
+                                 f"{LAW_NAMES}")
+            continue
+        law, dot, gain = name.partition(".")
+        if not dot or law not in per_law:
+            raise ValueError(f"{path}: {name}: not a gain-set parameter (expected controller_type "
+                             f"or <law>.<gain> with <law> one of {LAW_NAMES})")
+        per_law[law][gain] = value
+    return per_law
 
 
 def load_gain_set(name_or_path: str) -> dict[str, Any]:
-    """law name -> gains dataclass for every law; laws the file omits get their defaults."""
+    """law name -> gains dataclass for every law.
+
+    Gains a file omits come from the default set, retuned (the shipped gains_retuned.yaml is
+    complete over the dataclass defaults): the same values `controller --params-file <file>`
+    ends up with, since the controller's gain_set defaults to retuned. Unknown parameters,
+    unknown gains and out-of-range values are refused naming the file and the parameter."""
     path = gain_set_path(name_or_path)
-    params = read_params_file(path)
+    default_path = gain_set_path(DEFAULT_GAIN_SET)
+    base = None if path.resolve() == default_path.resolve() else load_gain_set(DEFAULT_GAIN_SET)
+    per_law = gain_params(read_params_file(path), path)
     out = {}
-    for law in LAW_NAMES:
-        values = params.get(law, {})
-        if not isinstance(values, dict):
-            raise ValueError(f"{path}: {law}: expected a mapping of gains")
-        out[law] = make_gains(law, values)
+    for law, values in per_law.items():
+        try:
+            out[law] = make_gains(law, values, base=None if base is None else base[law])
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
     return out

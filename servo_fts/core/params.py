@@ -10,6 +10,8 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any
 
+from servo_fts.core.rosyaml import short_repr
+
 
 @dataclass(frozen=True)
 class ParamSpec:
@@ -21,7 +23,8 @@ class ParamSpec:
     def check(self, name: str, value: Any) -> float:
         """Return value as float, or raise ValueError naming the field and the reason."""
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{name}: expected a number in {self.unit}, got {type(value).__name__} {value!r}")
+            got = f"{type(value).__name__} {short_repr(value)}"
+            raise ValueError(f"{name}: expected a number in {self.unit}, got {got}")
         value = float(value)
         if not math.isfinite(value):
             raise ValueError(f"{name}: must be finite, got {value!r}")

@@ -46,11 +46,16 @@ import time
 import tty
 from dataclasses import dataclass, field
 
+from servo_fts.cli.args import StrictParser, parse_strict, usage_error
 from servo_fts.core.faults import FaultState
 from servo_fts.core.plant import PMSParams, PMSPlant, SensorParams, SpeedSensor
 from servo_fts.hw import protocol as wire
 
 BRIDGE_ID = "PMSEMU1"
+
+
+class LinkPathError(ValueError):
+    """The --link path cannot be used without destroying something that is not the emulator's."""
 
 
 @dataclass
@@ -71,7 +76,7 @@ class EmulatorConfig:
 
 class BridgeEmulator:
     def __init__(self, config: EmulatorConfig | None = None, link: str | None = None):
-        self.config = c = config or EmulatorConfig()
+        self.config = c = config if config is not None else EmulatorConfig()
         self.link = link
         self.dt = c.period_us * 1e-6
         self.plant = PMSPlant(c.params, self.dt)
@@ -117,26 +122,63 @@ class BridgeEmulator:
         self.slave_path: str | None = None
         self._running = False
         self._thread: threading.Thread | None = None
-        self._open_pty()
+        self._linked_to: str | None = None  # the pty the --link symlink this emulator made points to
+        self.link_error: str | None = None
+        if link is not None and not link:
+            raise LinkPathError("--link: empty path")
+        self._open_pty(at_start=True)
 
     # ---- pty -------------------------------------------------------------------------------
-    def _open_pty(self) -> None:
+    def _open_pty(self, at_start: bool = False) -> None:
         master, slave = os.openpty()
         tty.setraw(slave)  # no echo / line editing before the host configures the port
         os.set_blocking(master, False)  # never block the bridge on a host that does not read
         self._master, self._slave = master, slave
         self.slave_path = os.ttyname(slave)
-        if self.link:
-            tmp = f"{self.link}.tmp{os.getpid()}"
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
-            os.symlink(self.slave_path, tmp)
-            os.replace(tmp, self.link)
+        if self.link is not None:
+            try:
+                self._make_link()
+            except LinkPathError as exc:
+                if at_start:
+                    self._close_pty()
+                    raise
+                self.link_error = str(exc)  # a replug whose link path was taken meanwhile: no link
+                self.mark("link refused")
+
+    def _make_link(self) -> None:
+        """Point --link at the current pty slave. Never removes or replaces anything it did not
+        create: the path must be free, a link this emulator made, or a dangling link to a pty that
+        no longer exists (left by an emulator that was killed)."""
+        link = self.link
+        if os.path.lexists(link):
+            if not os.path.islink(link):
+                raise LinkPathError(f"--link: {link} exists and is not a symlink; refusing to replace it")
+            target = os.readlink(link)
+            ours = target == self._linked_to
+            stale_pty = target.startswith("/dev/pts/") and not os.path.exists(target)
+            if not (ours or stale_pty):
+                raise LinkPathError(f"--link: {link} already links to {target}; refusing to replace it")
+            os.unlink(link)
+        try:
+            os.symlink(self.slave_path, link)  # exclusive: fails rather than replace a path that appeared
+        except FileExistsError:
+            raise LinkPathError(f"--link: {link} appeared meanwhile; refusing to replace it") from None
+        except OSError as exc:
+            raise LinkPathError(f"--link: cannot create {link}: {exc.strerror}") from None
+        self._linked_to = self.slave_path
+        self.link_error = None
+
+    def _remove_link(self) -> None:
+        """Remove --link only while it is still the symlink this emulator made."""
+        link = self.link
+        if link is None or self._linked_to is None:
+            return
+        with contextlib.suppress(OSError):
+            if os.path.islink(link) and os.readlink(link) == self._linked_to:
+                os.unlink(link)
 
     def _close_pty(self) -> None:
-        if self.link:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(self.link)
+        self._remove_link()
         for fd in (self._master, self._slave):
             if fd is not None:
                 with contextlib.suppress(OSError):
@@ -148,7 +190,9 @@ class BridgeEmulator:
     @property
     def path(self) -> str:
         """What a host opens: the --link symlink if given, else the current slave device."""
-        return self.link or self.slave_path or ""
+        if self.link is not None:
+            return self.link
+        return self.slave_path if self.slave_path is not None else ""
 
     @property
     def present(self) -> bool:
@@ -458,9 +502,27 @@ class BridgeEmulator:
         self.stop()
 
 
+def _check_options(a: argparse.Namespace) -> None:
+    """Every numeric option within the range it has a meaning in; ValueError naming the option."""
+    ints = {"--period-us": (a.period_us, 50, 1_000_000), "--heartbeat-ms": (a.heartbeat_ms, 1, 60_000),
+            "--encoder-cpr": (a.encoder_cpr, 0, 1_000_000), "--seed": (a.seed, 0, 2**63 - 1)}
+    for name, (v, lo, hi) in ints.items():
+        if not lo <= v <= hi:
+            raise ValueError(f"{name}: must be in {lo}..{hi}, got {v}")
+    floats = {"--tacho-v-per-krpm": (a.tacho_v_per_krpm, 1e-6, 1e3), "--amp-gain": (a.amp_gain, 1e-3, 1e3),
+              "--offset-v": (a.offset_v, -2.5, 2.5), "--corrupt-rate": (a.corrupt_rate, 0.0, 1.0),
+              "--garbage-rate": (a.garbage_rate, 0.0, 1.0), "--vanish-s": (a.vanish_s, 1e-3, 3600.0)}
+    if a.duration is not None:
+        floats["--duration"] = (a.duration, 1e-3, 1e7)
+    for name, (v, lo, hi) in floats.items():
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise ValueError(f"{name}: must be a finite number in [{lo:g}, {hi:g}], got {v}")
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="bridge_emulator", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--link", help="create this symlink to the pty slave (re-pointed after a vanish)")
+    ap = StrictParser(prog="bridge_emulator", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--link", help="create this symlink to the pty slave (re-pointed after a vanish); an existing "
+                    "path is never replaced, except a dangling link to a pty that is gone")
     ap.add_argument("--period-us", type=int, default=1000, help="plant/ADC sample period, us (default 1000)")
     ap.add_argument("--lockstep", action="store_true", help="advance the plant one sample per SET_VOLTAGE")
     ap.add_argument("--heartbeat-ms", type=int, default=50, help="watchdog timeout, ms (default 50)")
@@ -474,11 +536,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--split", action="store_true", help="write replies in small pieces (short reads)")
     ap.add_argument("--vanish-s", type=float, default=1.0, help="how long SIGUSR2 makes the device vanish")
     ap.add_argument("--duration", type=float, default=None, help="exit after this many seconds")
-    a = ap.parse_args(argv)
+    a = parse_strict(ap, argv)
+    try:
+        _check_options(a)
+    except ValueError as exc:
+        return usage_error("bridge_emulator", str(exc))
     cfg = EmulatorConfig(period_us=a.period_us, lockstep=a.lockstep, heartbeat_ms=a.heartbeat_ms,
                          tacho_v_per_krpm=a.tacho_v_per_krpm, amp_gain=a.amp_gain, offset_v=a.offset_v,
                          encoder_cpr=a.encoder_cpr, seed=a.seed)
-    emu = BridgeEmulator(cfg, link=a.link)
+    try:
+        emu = BridgeEmulator(cfg, link=a.link)
+    except LinkPathError as exc:
+        return usage_error("bridge_emulator", str(exc))
+    except OSError as exc:  # no pty available
+        print(f"bridge_emulator: error: cannot open a pseudo-terminal: {exc.strerror}", file=sys.stderr)
+        return 1
     emu.corrupt_rate, emu.garbage_rate, emu.split = a.corrupt_rate, a.garbage_rate, a.split
 
     def on_usr1(*_):
@@ -496,7 +568,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_term)
     signal.signal(signal.SIGINT, on_term)
     print(f"PTY {emu.slave_path}", flush=True)
-    if a.link:
+    if a.link is not None:
         print(f"LINK {a.link}", flush=True)
     try:
         emu.run(a.duration)

@@ -17,6 +17,7 @@ from servo_fts.core.laws.pid_sosmc import PIDSOSMC, PIDSOSMCGains
 from servo_fts.core.laws.smc import SMCGains, SMCSat, SMCSign
 from servo_fts.core.laws.sta import STAGains, SuperTwisting
 from servo_fts.core.plant import ModelCoefficients, PMSParams
+from servo_fts.core.rosyaml import short_repr, short_str
 
 
 @dataclass(frozen=True)
@@ -42,17 +43,21 @@ def law_entry(name: str) -> LawEntry:
     try:
         return LAWS[name]
     except KeyError:
-        raise ValueError(f"controller_type: unknown law {name!r}, expected one of {LAW_NAMES}") from None
+        raise ValueError(f"controller_type: unknown law {short_repr(name)}, expected one of {LAW_NAMES}") from None
 
 
 def make_gains(name: str, values: dict[str, Any] | None = None, base: Any | None = None) -> Any:
     """Gains of law `name` from a dict of field values; unknown keys are refused by name."""
     entry = law_entry(name)
-    values = dict(values or {})
+    if values is None:
+        values = {}
+    if not isinstance(values, dict):
+        raise ValueError(f"{name}: expected a mapping of gain names to values, got {short_repr(values)}")
+    values = dict(values)
     known = {f.name for f in fields(entry.gains)}
-    unknown = sorted(set(values) - known)
+    unknown = sorted((k for k in values if k not in known), key=str)
     if unknown:
-        raise ValueError(f"{name}.{unknown[0]}: unknown gain, expected one of {sorted(known)}")
+        raise ValueError(f"{name}.{short_str(unknown[0])}: unknown gain, expected one of {sorted(known)}")
     try:
         return replace(base, **values) if base is not None else entry.gains(**values)
     except ValueError as exc:
