@@ -8,16 +8,16 @@ Euler explodes; the linear u-dynamics are integrated exactly instead,
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 from servo_fts.core.laws.base import REGRESSORS
+from servo_fts.core.ops import SCALAR, Ops
 from servo_fts.core.params import spec
 
 
-def exact_first_order(u: float, a: float, b: float, dt: float) -> tuple[float, float]:
+def exact_first_order(u: float, a: float, b: float, dt: float, ops: Ops = SCALAR) -> tuple[float, float]:
     """Exact solution of u' = -a u + b over dt; returns (u_next, 1 - exp(-a dt))."""
-    decay = math.exp(-a * dt)
+    decay = ops.exp(-a * dt)
     u_inf = b / a
     return u_inf + (u - u_inf) * decay, 1.0 - decay
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from servo_fts.core.laws.adaptive import AdaptationOptions, exact_first_order
-from servo_fts.core.laws.base import ControlLaw, FaultRegressor, LawOutput, project_eta, sign
+from servo_fts.core.laws.base import ControlLaw, FaultRegressor, LawOutput, project_eta
 from servo_fts.core.params import spec, validate_dataclass
 
 
@@ -52,7 +52,8 @@ class ADFTSMC1(ControlLaw):
     def reset(self) -> None:
         self.u = 0.0
         self._eta_hat = self.gains.eta0
-        self._s_prev: float | None = None
+        self._s_prev = 0.0
+        self._primed = False  # no previous s yet (the same for every run of a batch)
 
     @property
     def eta_hat(self) -> float:
@@ -62,25 +63,27 @@ class ADFTSMC1(ControlLaw):
         self.u = self._clip(u_last)
 
     def step(self, x1: float, x2: float, r: float, dt: float) -> LawOutput:
+        ops = self.ops
         gn = self.gains
         reg = self.regressor
         eta = self._eta_hat
         e = x1 - r
         e_dot = x2
         s = gn.T * e + e_dot + gn.H * self.u
-        sg = sign(s)
+        sg = ops.sign(s)
         phi = reg.phi(x1, x2)
         g1 = self.model.g + eta * reg.psi
         a = gn.p1 + g1 / gn.H
         b_eq = -(gn.p1 * (gn.T * e + e_dot) + gn.T * e_dot + self.model.f(x1, x2) + eta * phi) / gn.H
         b_sw = -gn.p2 * sg / gn.H
         u_now = self.u  # s was built with it; the regressor must use the same sample
-        u_next, frac = exact_first_order(self.u, a, b_eq + b_sw, dt)
+        u_next, frac = exact_first_order(self.u, a, b_eq + b_sw, dt, ops)
         u_sw = b_sw / a * frac
         self.u = self._clip(u_next)
         rate = project_eta(eta, gn.Y * s * (phi + reg.psi * u_now),
-                           gn.projection, abs(self.u) >= self.u_limit)
-        self._eta_hat = min(1.0, max(0.0, eta + rate * dt)) if gn.projection else eta + rate * dt
-        s_dot = 0.0 if self._s_prev is None else (s - self._s_prev) / dt
+                           gn.projection, ops.abs(self.u) >= self.u_limit, ops)
+        self._eta_hat = ops.clip(eta + rate * dt, 0.0, 1.0) if gn.projection else eta + rate * dt
+        s_dot = (s - self._s_prev) / dt if self._primed else 0.0
         self._s_prev = s
+        self._primed = True
         return LawOutput(self.u, s, s_dot, self.u - u_sw, u_sw, self._eta_hat)

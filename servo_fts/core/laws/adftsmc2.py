@@ -22,11 +22,10 @@ with the error pushing it further (conditional integration).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 from servo_fts.core.laws.adaptive import AdaptationOptions, exact_first_order
-from servo_fts.core.laws.base import ControlLaw, FaultRegressor, LawOutput, project_eta, sign
+from servo_fts.core.laws.base import ControlLaw, FaultRegressor, LawOutput, project_eta
 from servo_fts.core.params import spec, validate_dataclass
 
 
@@ -91,27 +90,27 @@ class ADFTSMC2(ControlLaw):
         self.int_u = 0.0
 
     def step(self, x1: float, x2: float, r: float, dt: float) -> LawOutput:
+        ops = self.ops
         gn = self.gains
         reg = self.regressor
         e = x1 - r
-        sigma_dot = gn.kp * e + gn.ki * self.int_e + gn.kd * x2 + gn.H * self.u
+        u_now = self.u  # sigma_dot is built with it; the regressor uses the same (applied) sample
+        sigma_dot = gn.kp * e + gn.ki * self.int_e + gn.kd * x2 + gn.H * u_now
         sigma = gn.kp * self.int_e + gn.ki * self.int2_e + gn.kd * e + gn.H * self.int_u
-        sg = sign(sigma_dot)
+        sg = ops.sign(sigma_dot)
         a, b_eq, b_sw = self._coefficients(x1, x2, e, sg)
-        u_next, frac = exact_first_order(self.u, a, b_eq + b_sw, dt)
+        u_next, frac = exact_first_order(u_now, a, b_eq + b_sw, dt, ops)
         u_sw = b_sw / a * frac
         self.u = self._clip(u_next)
         eta = self._eta_hat
-        rate = project_eta(eta, gn.Y * gn.kd * sigma_dot * (reg.phi(x1, x2) + reg.psi * self.u),
-                           gn.projection, abs(self.u) >= self.u_limit)
+        rate = project_eta(eta, gn.Y * gn.kd * sigma_dot * (reg.phi(x1, x2) + reg.psi * u_now),
+                           gn.projection, ops.abs(self.u) >= self.u_limit, ops)
         eta = eta + rate * dt
-        self._eta_hat = min(1.0, max(0.0, eta)) if gn.projection else eta
-        self.int2_e += self.int_e * dt
+        self._eta_hat = ops.clip(eta, 0.0, 1.0) if gn.projection else eta
+        self.int2_e = self.int2_e + self.int_e * dt
         # Anti-windup: while u sits at the limit, do not integrate an error that pushes it further.
-        at_limit = (self.u >= self.u_limit and e < 0.0) or (self.u <= -self.u_limit and e > 0.0)
-        if not at_limit:
-            self.int_e += e * dt
-        self.int_u += self.u * dt
-        if not math.isfinite(self.u):
-            raise FloatingPointError("adftsmc2: control state became non-finite")
+        at_limit = ((self.u >= self.u_limit) & (e < 0.0)) | ((self.u <= -self.u_limit) & (e > 0.0))
+        self.int_e = self.int_e + ops.where(at_limit, 0.0, e * dt)
+        self.int_u = self.int_u + self.u * dt
+        ops.check_finite(self.u, "adftsmc2")
         return LawOutput(self.u, sigma, sigma_dot, self.u - u_sw, u_sw, self._eta_hat)

@@ -6,6 +6,10 @@ the thesis: e = x1 - r (eq. 3.1), so a positive surface means "too fast".
 
 `handover(u_last)` makes a law start from the voltage that was last applied (bumpless
 switching): each law seeds whatever internal state produces u, as far as its structure allows.
+
+One implementation serves one loop and a batch of loops: `step` computes through `self.ops`
+(`servo_fts.core.ops`: math on floats by default, numpy elementwise when the batch simulator
+gives the law array-valued gains, model and state), with data-dependent branches as `where`.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar, NamedTuple
 
+from servo_fts.core.ops import SCALAR, Ops
 from servo_fts.core.plant import ModelCoefficients
 
 
@@ -26,14 +31,12 @@ class LawOutput(NamedTuple):
     eta_hat: float  # estimated fault degree (nan for laws without an estimator)
 
 
-def sign(x: float) -> float:
-    """Signum of eq. 3.15 (0 at 0)."""
-    return float((x > 0.0) - (x < 0.0))
+sign = SCALAR.sign  # signum of eq. 3.15 (0 at 0), on floats
 
 
-def sat(x: float) -> float:
+def sat(x: float, ops: Ops = SCALAR) -> float:
     """Saturation of eq. 3.17 applied to an already scaled argument."""
-    return -1.0 if x < -1.0 else (1.0 if x > 1.0 else x)
+    return ops.clip(x, -1.0, 1.0)
 
 
 REGRESSORS = ("physical", "literal")
@@ -72,6 +75,7 @@ class ControlLaw:
 
     name: ClassVar[str]
     has_estimator: ClassVar[bool] = False
+    ops: Ops = SCALAR  # the batch simulator sets ARRAY on its instances
 
     def __init__(self, model: ModelCoefficients, u_limit: float = 2.5):
         self.model = model
@@ -93,19 +97,16 @@ class ControlLaw:
 
     def _clip(self, u: float) -> float:
         lim = self.u_limit
-        return -lim if u < -lim else (lim if u > lim else u)
+        return self.ops.clip(u, -lim, lim)
 
 
-def project_eta(eta_hat: float, rate: float, enabled: bool, saturated: bool = False) -> float:
+def project_eta(eta_hat: float, rate: float, enabled: bool, saturated: bool = False, ops: Ops = SCALAR) -> float:
     """Projection onto [0, 1]: stop adapting outward at a bound (a switchable safeguard).
 
     While the control is at its limit the model the estimator relies on (u acts on the plant as
     commanded) does not hold, and the tracking error would be read as a fault: adaptation is
     frozen then (with projection enabled), so a saturated start-up does not raise eta_hat."""
-    if not enabled:
+    if not enabled:  # an option, the same for every run of a batch
         return rate
-    if saturated:
-        return 0.0
-    if (eta_hat <= 0.0 and rate < 0.0) or (eta_hat >= 1.0 and rate > 0.0):
-        return 0.0
-    return rate
+    frozen = saturated | ((eta_hat <= 0.0) & (rate < 0.0)) | ((eta_hat >= 1.0) & (rate > 0.0))
+    return ops.where(frozen, 0.0, rate)

@@ -44,7 +44,6 @@ class PI(ControlLaw):
         u_p = -self.gains.kp * e
         u_i = -self.gains.ki * self.int_e
         u = u_p + u_i
-        saturated_same_way = (u >= self.u_limit and e < 0.0) or (u <= -self.u_limit and e > 0.0)
-        if not saturated_same_way:
-            self.int_e += e * dt
+        saturated_same_way = ((u >= self.u_limit) & (e < 0.0)) | ((u <= -self.u_limit) & (e > 0.0))
+        self.int_e = self.int_e + self.ops.where(saturated_same_way, 0.0, e * dt)
         return LawOutput(u, e, x2, u_i, u_p, float("nan"))

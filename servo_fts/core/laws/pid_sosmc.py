@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from servo_fts.core.laws.base import ControlLaw, LawOutput, sign
+from servo_fts.core.laws.base import ControlLaw, LawOutput
 from servo_fts.core.params import spec, validate_dataclass
 
 
@@ -50,7 +50,7 @@ class PIDSOSMC(ControlLaw):
         sigma_dot = kp * e + ki * self.int_e + kd * e_dot
         sigma = kp * self.int_e + ki * self.int2_e + kd * e
         u_eq = -(kp * e_dot + ki * e + kd * self.model.f(x1, x2)) / (kd * g)
-        u_sw = -self.gains.beta / g * sign(sigma_dot)
+        u_sw = -self.gains.beta / g * self.ops.sign(sigma_dot)
         self.int2_e += self.int_e * dt
         self.int_e += e * dt
         return LawOutput(u_eq + u_sw, sigma, sigma_dot, u_eq, u_sw, float("nan"))

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from servo_fts.core.laws.base import ControlLaw, LawOutput, sat, sign
+from servo_fts.core.laws.base import ControlLaw, LawOutput
 from servo_fts.core.params import spec, validate_dataclass
 
 
@@ -39,19 +39,22 @@ class _TraditionalSMC(ControlLaw):
         super().__init__(model, u_limit)
 
     def reset(self) -> None:
-        self._s_prev: float | None = None
+        self._s_prev = 0.0
+        self._primed = False  # no previous s yet (the same for every run of a batch)
 
     def step(self, x1: float, x2: float, r: float, dt: float) -> LawOutput:
+        ops = self.ops
         g = self.model.g
         lam = self.gains.lam
         e = x1 - r
         e_dot = x2
         s = lam * e + e_dot
         u_eq = -(lam * e_dot + self.model.f(x1, x2)) / g
-        switch = sat(s / self.gains.delta) if self.use_saturation else sign(s)
+        switch = ops.clip(s / self.gains.delta, -1.0, 1.0) if self.use_saturation else ops.sign(s)
         u_sw = -self.gains.beta / g * switch
-        s_dot = 0.0 if self._s_prev is None else (s - self._s_prev) / dt
+        s_dot = (s - self._s_prev) / dt if self._primed else 0.0
         self._s_prev = s
+        self._primed = True
         return LawOutput(u_eq + u_sw, s, s_dot, u_eq, u_sw, float("nan"))
 
 

@@ -12,10 +12,9 @@ sign and clipped to the output limit (anti-windup); handover seeds u1 so that u 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
-from servo_fts.core.laws.base import ControlLaw, LawOutput, sign
+from servo_fts.core.laws.base import ControlLaw, LawOutput
 from servo_fts.core.params import spec, validate_dataclass
 
 
@@ -38,22 +37,26 @@ class SuperTwisting(ControlLaw):
 
     def reset(self) -> None:
         self.u1 = 0.0
-        self._s_prev: float | None = None
+        self._s_prev = 0.0
+        self._primed = False  # no previous s yet (the same for every run of a batch)
 
     def _surface(self, x1: float, x2: float, r: float) -> float:
         return self.gains.lam * (x1 - r) + x2
 
     def handover(self, u_last: float, x1: float, x2: float, r: float) -> None:
+        ops = self.ops
         s = self._surface(x1, x2, r)
-        self.u1 = self._clip(u_last + self.gains.k1 * math.sqrt(abs(s)) * sign(s))
+        self.u1 = self._clip(u_last + self.gains.k1 * ops.sqrt(ops.abs(s)) * ops.sign(s))
 
     def step(self, x1: float, x2: float, r: float, dt: float) -> LawOutput:
+        ops = self.ops
         s = self._surface(x1, x2, r)
-        sg = sign(s)
-        u_sw = -self.gains.k1 * math.sqrt(abs(s)) * sg
+        sg = ops.sign(s)
+        u_sw = -self.gains.k1 * ops.sqrt(ops.abs(s)) * sg
         u = u_sw + self.u1
         self.u1 = self._clip(self.u1 - self.gains.alpha * sg * dt)
-        s_dot = 0.0 if self._s_prev is None else (s - self._s_prev) / dt
+        s_dot = (s - self._s_prev) / dt if self._primed else 0.0
         self._s_prev = s
+        self._primed = True
         # The integral state plays the equivalent control's role (it learns the load).
         return LawOutput(u, s, s_dot, u - u_sw, u_sw, float("nan"))
