@@ -22,6 +22,7 @@ volts at the PMS input with its calibration (tacho V per 1000 rpm, amplifier gai
 
 from __future__ import annotations
 
+import binascii
 import struct
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
@@ -77,25 +78,12 @@ class Capability(IntFlag):
 
 # ---- CRC -----------------------------------------------------------------------------------
 
-def _make_crc_table() -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
-        table.append(crc & 0xFFFF)
-    return tuple(table)
-
-
-_CRC_TABLE = _make_crc_table()
-
-
 def crc16_ccitt(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
-    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, MSB first, no final xor)."""
-    tab = _CRC_TABLE
-    for b in data:
-        crc = ((crc << 8) & 0xFFFF) ^ tab[((crc >> 8) ^ b) & 0xFF]
-    return crc
+    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, MSB first, no final xor).
+
+    `binascii.crc_hqx` computes exactly this polynomial, unreflected and without a final xor, in C;
+    only the initial value differs by convention, so it is passed in."""
+    return binascii.crc_hqx(data, crc)
 
 
 # ---- payloads ------------------------------------------------------------------------------
