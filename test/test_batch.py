@@ -51,6 +51,18 @@ def test_a_batch_of_one_is_the_scalar_simulator(law):
     assert b["eta_final"] == pytest.approx(m.eta_final, nan_ok=True)
 
 
+@pytest.mark.parametrize("law", ["adftsmc1", "sta"])
+def test_batch_of_one_with_levant_dead_zone_actuator_and_sensor_faults(law):
+    events = [{"t": 0.5, "name": n, "value": v} for n, v in
+              (("eta", 0.6), ("actuator_effectiveness", 0.7), ("actuator_bias", 0.1), ("sensor_bias", 5.0))]
+    sc = Scenario.from_dict({"law": law, "reference": 1500.0, "plant": {"dead_zone": 0.05},
+                             "differentiator": {"kind": "levant"}, "faults": {"initial": {}, "events": events}})
+    _assert_traces_equal(simulate_batch(BatchSpec(sc, 1, record=TRACES)), 0, simulate(sc))
+    stuck = Scenario.from_dict({"law": law, "reference": 1200.0, "faults": {"initial": {}, "events": [
+        {"t": 1.2, "name": "sensor_stuck", "value": 900.0}]}})
+    _assert_traces_equal(simulate_batch(BatchSpec(stuck, 1, record=TRACES)), 0, simulate(stuck))
+
+
 @pytest.mark.parametrize("law", ["adftsmc2", "smc_sat", "pi"])
 def test_every_run_of_a_varied_batch_is_its_own_scalar_run(law):
     """Plant (model and truth alike), gains, seed, set point, fault degree and time, and rate per run."""

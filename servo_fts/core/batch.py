@@ -41,12 +41,20 @@ from typing import Any
 
 import numpy as np
 
-from servo_fts.core.differentiator import FilteredDerivative
+from servo_fts.core.differentiator import FilteredDerivative, LevantDifferentiator
 from servo_fts.core.faults import FaultState
 from servo_fts.core.laws import law_entry, make_regressor
 from servo_fts.core.ops import ARRAY
 from servo_fts.core.params import ParamSpec, specs_of
-from servo_fts.core.plant import RPM_PER_RAD_S, ModelCoefficients, PMSParams, SensorParams, discretize
+from servo_fts.core.plant import (
+    RPM_PER_RAD_S,
+    ModelCoefficients,
+    PMSParams,
+    SensorParams,
+    actuator_output,
+    discretize,
+    disturbance_torque,
+)
 from servo_fts.core.scenario import Scenario
 from servo_fts.core.simulator import TRACES
 
@@ -92,10 +100,18 @@ class _ArrayParams:
 
 
 class _ArrayGains:
-    """A law's gains with array-valued numeric fields (read by the law exactly like the dataclass)."""
+    """A law's gains (or a fault state) with array-valued numeric fields, read like the dataclass."""
 
     def __init__(self, values: Mapping[str, Any]):
         self.__dict__.update(values)
+
+
+class _ArrayFiltered(FilteredDerivative):
+    ops = ARRAY
+
+
+class _ArrayLevant(LevantDifferentiator):
+    ops = ARRAY
 
 
 def _value_specs(base: Scenario) -> dict[str, ParamSpec]:
@@ -140,8 +156,6 @@ class BatchSpec:
             raise ValueError(f"settle_band: must be in (0, 1), got {self.settle_band!r}")
         if not (0.0 < self.ss_window < self.base.duration):
             raise ValueError(f"ss_window: must be in (0, duration = {self.base.duration} s), got {self.ss_window!r}")
-        if self.base.differentiator.kind != "filtered":
-            raise ValueError("differentiator.kind: the batch simulator runs the filtered derivative only")
         _base_faults(self.base)
         _base_reference(self.base)
         specs = _value_specs(self.base)
@@ -318,13 +332,6 @@ def _noise(seeds: np.ndarray, sigma: np.ndarray, n: int) -> np.ndarray:
     return np.ascontiguousarray(out.T)
 
 
-def _actuator(u: np.ndarray, u_max: np.ndarray, eff: np.ndarray, bias: np.ndarray, dz: np.ndarray) -> np.ndarray:
-    """servo_fts.core.plant.actuator_output, elementwise."""
-    u = np.minimum(np.maximum(u, -u_max), u_max)
-    u = eff * u + (1.0 - eff) * bias
-    return np.where(np.abs(u) <= dz, 0.0, u - np.copysign(dz, u))
-
-
 def _simulate_chunk(spec: BatchSpec) -> BatchResult:
     sc = spec.base
     N = spec.n_runs
@@ -365,12 +372,8 @@ def _simulate_chunk(spec: BatchSpec) -> BatchResult:
     cols = np.arange(N)
     # Controller: the derivative estimator and the law, on arrays.
     u_limit = spec.column("u_limit", sc.u_limit)
-    diff = FilteredDerivative.__new__(FilteredDerivative)
-    diff.__init__(sc.differentiator.bandwidth, 1.0)  # attribute layout from the class itself
-    diff._a = np.array([math.exp(-sc.differentiator.bandwidth * h) for h in dt.tolist()])
-    diff._dt = dt
-    if hasattr(diff, "_N"):
-        diff._N = sc.differentiator.bandwidth
+    dp = sc.differentiator
+    diff = _ArrayLevant(dp.lipschitz, dt) if dp.kind == "levant" else _ArrayFiltered(dp.bandwidth, dt)
     gains = _ArrayGains({f.name: getattr(sc.gains, f.name) for f in fields(sc.gains)})
     for f in fields(sc.gains):
         if f"gains.{f.name}" in spec.values:
@@ -390,10 +393,9 @@ def _simulate_chunk(spec: BatchSpec) -> BatchResult:
     cur = np.zeros(N)
     t_plant = np.zeros(N)
     yf = np.zeros(N)
-    ripple = truth["ripple_torque"]
-    ripple_w = 2.0 * math.pi * truth["ripple_hz"]
-    has_ripple = bool(np.any(ripple != 0.0))
-    u_max, dz = truth["u_max"], truth["dead_zone"]
+    truth_p = _ArrayParams(truth)
+    has_ripple = bool(np.any(truth["ripple_torque"] != 0.0))
+    faults_now = _ArrayGains(fcur)  # the fault fields the actuator reads, updated in place at the switch
     # Recording: what the metrics need, plus the traces asked for.
     need = {"y", "u"} | ({"eta_hat"} if entry.cls.has_estimator else set()) | set(spec.record)
     rec = {k: np.empty((n, N)) for k in need}
@@ -430,8 +432,8 @@ def _simulate_chunk(spec: BatchSpec) -> BatchResult:
             u_cmd = np.where(k >= delay, u_cmd, 0.0)
         else:
             u_cmd = u
-        ua = _actuator(u_cmd, u_max, fcur["actuator_effectiveness"], fcur["actuator_bias"], dz)
-        tau = ripple * np.sin(ripple_w * t_plant) if has_ripple else 0.0
+        ua = actuator_output(u_cmd, truth_p, faults_now, ARRAY)
+        tau = disturbance_torque(truth_p, t_plant, ARRAY) if has_ripple else 0.0
         w_next = a00 * w + a01 * cur + b00 * ua + b01 * tau
         cur = a10 * w + a11 * cur + b10 * ua + b11 * tau
         w = w_next

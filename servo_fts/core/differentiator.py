@@ -7,6 +7,9 @@ Every law needs the speed derivative; it is part of the controller, chosen by na
 * ``levant``: Levant's robust exact differentiator (Levant 2003, cited by the thesis), first
   order, with Lipschitz constant L of the derivative, integrated with explicit Euler at the
   control rate (its usual sampled form).
+
+Both compute through `self.ops` (servo_fts.core.ops), so the batch simulator runs these very
+classes on arrays of runs.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from servo_fts.core.ops import SCALAR, Ops
 from servo_fts.core.params import spec, validate_dataclass
 
 DIFFERENTIATORS = ("filtered", "levant")
@@ -36,9 +40,11 @@ class DifferentiatorParams:
 
 
 class FilteredDerivative:
+    ops: Ops = SCALAR
+
     def __init__(self, bandwidth: float, dt: float):
         self._N = bandwidth
-        self._a = math.exp(-bandwidth * dt)
+        self._a = self.ops.exp(-bandwidth * dt)
         self._dt = dt
         self._prev: float | None = None
         self.value = 0.0
@@ -65,9 +71,11 @@ class FilteredDerivative:
 class LevantDifferentiator:
     """z0' = -1.5 sqrt(L) |z0-y|^0.5 sign(z0-y) + z1,  z1' = -1.1 L sign(z0-y) (Levant 2003)."""
 
+    ops: Ops = SCALAR
+
     def __init__(self, lipschitz: float, dt: float):
         self._L = lipschitz
-        self._sqrtL = math.sqrt(lipschitz)
+        self._sqrtL = self.ops.sqrt(lipschitz)
         self._dt = dt
         self._z0: float | None = None
         self.value = 0.0
@@ -82,11 +90,13 @@ class LevantDifferentiator:
             dt = self._dt
         if self._z0 is None:
             self._z0 = y
+        ops = self.ops
         err = self._z0 - y
-        sgn = float(err > 0.0) - float(err < 0.0)
-        dz0 = -1.5 * self._sqrtL * math.sqrt(abs(err)) * sgn + self.value
-        self.value += -1.1 * self._L * sgn * dt
-        self._z0 += dz0 * dt
+        sgn = ops.sign(err)
+        dz0 = -1.5 * self._sqrtL * ops.sqrt(ops.abs(err)) * sgn + self.value
+        # Rebound, not updated in place: in a batch _z0 starts as the caller's measurement array.
+        self.value = self.value + -1.1 * self._L * sgn * dt
+        self._z0 = self._z0 + dz0 * dt
         return self.value
 
 

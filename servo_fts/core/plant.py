@@ -26,6 +26,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from servo_fts.core.faults import FaultState
+from servo_fts.core.ops import SCALAR, Ops
 from servo_fts.core.params import spec, validate_dataclass
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)  # T_rpm of eq. 2.16
@@ -130,13 +131,18 @@ def discretize(p: PMSParams, faults: FaultState, dt: float) -> tuple[np.ndarray,
     return phi[:n, :n], phi[:n, n:]
 
 
-def actuator_output(u_cmd: float, p: PMSParams, faults: FaultState) -> float:
-    """Voltage that reaches the amplifier: saturation, actuator fault (eq. 3.39), dead-zone."""
-    u = min(max(u_cmd, -p.u_max), p.u_max)
+def actuator_output(u_cmd: float, p: PMSParams, faults: FaultState, ops: Ops = SCALAR) -> float:
+    """Voltage that reaches the amplifier: saturation, actuator fault (eq. 3.39), dead-zone.
+
+    Through `ops` (servo_fts.core.ops), so the batch simulator applies it to arrays of runs."""
+    u = ops.clip(u_cmd, -p.u_max, p.u_max)
     u = faults.actuator_effectiveness * u + (1.0 - faults.actuator_effectiveness) * faults.actuator_bias
-    if abs(u) <= p.dead_zone:
-        return 0.0
-    return u - math.copysign(p.dead_zone, u)
+    return ops.where(ops.abs(u) <= p.dead_zone, 0.0, u - ops.copysign(p.dead_zone, u))
+
+
+def disturbance_torque(p: PMSParams, t: float, ops: Ops = SCALAR) -> float:
+    """Bounded, zero-mean torque disturbance d(x,t) (N m) at time t (s), held over a sample."""
+    return p.ripple_torque * ops.sin(2.0 * math.pi * p.ripple_hz * t)
 
 
 class PMSPlant:
@@ -191,7 +197,7 @@ class PMSPlant:
         p = self.params
         if p.ripple_torque == 0.0:
             return 0.0
-        return p.ripple_torque * math.sin(2.0 * math.pi * p.ripple_hz * t)
+        return disturbance_torque(p, t)
 
     def step(self, u_cmd: float, dt: float | None = None) -> None:
         """Advance one sample with the command held; `u_applied` is what the amplifier saw.

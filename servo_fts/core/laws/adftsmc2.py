@@ -7,6 +7,9 @@
             - (kd/H){f + eta_hat phi(x) + [g + eta_hat psi] u}             (4.38, corrected)
     eta_hat_dot = Y kd sigma_dot [phi(x) + psi u]                          (4.55, generalized)
 
+The u in the regressor is the applied one: the u of the sample that sigma_dot was built with
+(before this step's update), as in ADFTSMC-1.
+
 Errata handled: (1) the printed 4.38 drops the factor 1/H on the first bracket; 4.35 and the
 proof 4.50 have it, so it is restored here; (2) d(x,t) is dropped; (4) the u-dynamics, with
 a = p1 + kd (g + eta_hat psi)/H ~ 4e9 1/s for Table 5.4, are integrated exactly; (5) printed and
@@ -16,8 +19,9 @@ limit, where the estimator's model that the commanded u acts no longer holds). L
 V = sigma_dot^2/2 + eta_tilde^2/(2Y) (4.40).
 Units: e in rpm; sigma_dot in rpm; kp 1/s, ki 1/s^2, kd 1; H in rpm/V; p1 1/s; p2 rpm/s.
 Handover seeds int(e) so that the quasi-static voltage equals the last applied one.
-Anti-windup: u is clipped to the output limit, and int(e) is frozen while u sits at the limit
-with the error pushing it further (conditional integration).
+Anti-windup: u is clipped to the output limit, and int(e) follows the named strategy
+`antiwindup` (default conditional integration: frozen while u sits at the limit with the error
+pushing it further; back-calculation uses the quasi-static du/d(int e) = -p1 ki / (H a)).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from servo_fts.core.laws.adaptive import AdaptationOptions, exact_first_order
+from servo_fts.core.laws.antiwindup import antiwindup_field, check_antiwindup, integrand, tracking_time_field
 from servo_fts.core.laws.base import ControlLaw, FaultRegressor, LawOutput, project_eta
 from servo_fts.core.params import spec, validate_dataclass
 
@@ -38,10 +43,13 @@ class ADFTSMC2Gains(AdaptationOptions):
     H: float = field(default=0.01, metadata=spec("rpm/V", 1e-9, 1e9, "dynamic-surface weight H of int(u) (eq. 4.29)"))
     p1: float = field(default=1e5, metadata=spec("1/s", 0.0, 1e9, "linear reaching rate p1 (eq. 4.34)"))
     p2: float = field(default=5e-5, metadata=spec("rpm/s", 0.0, 1e10, "switching reaching gain p2 (eq. 4.34)"))
+    antiwindup: str = antiwindup_field("conditional")
+    tracking_time: float = tracking_time_field()
 
     def __post_init__(self) -> None:
         validate_dataclass(self)
         self.check_options("")
+        check_antiwindup(self.antiwindup)
 
 
 class ADFTSMC2(ControlLaw):
@@ -108,9 +116,11 @@ class ADFTSMC2(ControlLaw):
         eta = eta + rate * dt
         self._eta_hat = ops.clip(eta, 0.0, 1.0) if gn.projection else eta
         self.int2_e = self.int2_e + self.int_e * dt
-        # Anti-windup: while u sits at the limit, do not integrate an error that pushes it further.
-        at_limit = ((self.u >= self.u_limit) & (e < 0.0)) | ((self.u <= -self.u_limit) & (e > 0.0))
-        self.int_e = self.int_e + ops.where(at_limit, 0.0, e * dt)
+        # Integrating e raises sigma_dot, which lowers u_inf = b / a: the push on u is -e.
+        back = 0.0
+        if gn.antiwindup == "back_calculation":
+            back = ops.safe_div(-gn.H * a, gn.p1 * gn.ki * gn.tracking_time)
+        self.int_e = self.int_e + integrand(gn.antiwindup, e, -e, u_next, self.u_limit, back, ops) * dt
         self.int_u = self.int_u + self.u * dt
         ops.check_finite(self.u, "adftsmc2")
         return LawOutput(self.u, sigma, sigma_dot, self.u - u_sw, u_sw, self._eta_hat)

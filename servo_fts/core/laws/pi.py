@@ -2,8 +2,9 @@
 
     u = -(kp e + ki int(e)),   e = x1 - r
 
-with anti-windup by conditional integration: the integral stops growing while the output is
-at the limit and the error would push it further. Handover seeds the integral so that u
+with anti-windup by a named strategy (`antiwindup`, servo_fts.core.laws.antiwindup; default
+conditional integration: the integral stops growing while the output is at the limit and the
+error would push it further; back-calculation has du/d(int e) = -ki). Handover seeds the integral so that u
 continues from the last applied voltage. Units: kp in V/rpm, ki in V/(rpm s).
 Reported signals: s = e, s_dot = x2, u_eq = integral part, u_sw = proportional part.
 """
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from servo_fts.core.laws.antiwindup import antiwindup_field, check_antiwindup, integrand, tracking_time_field
 from servo_fts.core.laws.base import ControlLaw, LawOutput
 from servo_fts.core.params import spec, validate_dataclass
 
@@ -20,9 +22,12 @@ from servo_fts.core.params import spec, validate_dataclass
 class PIGains:
     kp: float = field(default=2e-3, metadata=spec("V/rpm", 0.0, 10.0, "proportional gain"))
     ki: float = field(default=4e-2, metadata=spec("V/(rpm s)", 0.0, 1e3, "integral gain"))
+    antiwindup: str = antiwindup_field("conditional")
+    tracking_time: float = tracking_time_field()
 
     def __post_init__(self) -> None:
         validate_dataclass(self)
+        check_antiwindup(self.antiwindup)
 
 
 class PI(ControlLaw):
@@ -44,6 +49,7 @@ class PI(ControlLaw):
         u_p = -self.gains.kp * e
         u_i = -self.gains.ki * self.int_e
         u = u_p + u_i
-        saturated_same_way = ((u >= self.u_limit) & (e < 0.0)) | ((u <= -self.u_limit) & (e > 0.0))
-        self.int_e = self.int_e + self.ops.where(saturated_same_way, 0.0, e * dt)
+        gn = self.gains
+        back = self.ops.safe_div(-1.0, gn.ki * gn.tracking_time) if gn.antiwindup == "back_calculation" else 0.0
+        self.int_e = self.int_e + integrand(gn.antiwindup, e, -e, u, self.u_limit, back, self.ops) * dt
         return LawOutput(u, e, x2, u_i, u_p, float("nan"))

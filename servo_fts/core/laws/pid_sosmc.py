@@ -10,12 +10,16 @@
 Erratum 2: d(x,t) is dropped from the equivalent control (beta covers it). Units: e in rpm,
 sigma in rpm s, sigma_dot in rpm, beta in rpm/s^2; kp in 1/s, ki in 1/s^2, kd dimensionless
 (only their ratios shape the surface). Lyapunov function V = sigma_dot^2 / (2 kd) (3.33).
+Anti-windup (`antiwindup`): none (default, as printed) or conditional integration of int(e)
+while u = u_eq + u_sw is beyond the output limit; the sign law has no du/d(int e) to
+back-calculate with, so back-calculation is not offered.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from servo_fts.core.laws.antiwindup import antiwindup_field, check_antiwindup, integrand
 from servo_fts.core.laws.base import ControlLaw, LawOutput
 from servo_fts.core.params import spec, validate_dataclass
 
@@ -26,9 +30,11 @@ class PIDSOSMCGains:
     ki: float = field(default=0.0012, metadata=spec("1/s^2", 0.0, 1e8, "surface integral gain k_i (eq. 3.24)"))
     kd: float = field(default=0.02, metadata=spec("1", 1e-6, 1e4, "surface derivative gain k_d (eq. 3.24)"))
     beta: float = field(default=1.2e6, metadata=spec("rpm/s^2", 0.0, 1e10, "switching gain beta (eq. 3.38)"))
+    antiwindup: str = antiwindup_field("none")
 
     def __post_init__(self) -> None:
         validate_dataclass(self)
+        check_antiwindup(self.antiwindup, ("none", "conditional"))
 
 
 class PIDSOSMC(ControlLaw):
@@ -51,6 +57,8 @@ class PIDSOSMC(ControlLaw):
         sigma = kp * self.int_e + ki * self.int2_e + kd * e
         u_eq = -(kp * e_dot + ki * e + kd * self.model.f(x1, x2)) / (kd * g)
         u_sw = -self.gains.beta / g * self.ops.sign(sigma_dot)
-        self.int2_e += self.int_e * dt
-        self.int_e += e * dt
+        self.int2_e = self.int2_e + self.int_e * dt
+        # Integrating e raises sigma_dot by ki e, which lowers u: its push on u is -e.
+        self.int_e = self.int_e + integrand(self.gains.antiwindup, e, -e, u_eq + u_sw, self.u_limit,
+                                            ops=self.ops) * dt
         return LawOutput(u_eq + u_sw, sigma, sigma_dot, u_eq, u_sw, float("nan"))

@@ -7,13 +7,16 @@
 The printed eq. 3.19a uses lambda for the square-root gain and Table 5.2 gives only
 lambda = 20 and alpha = 0.015, so the printed set reads k1 = lambda = 20. Units: s in rpm/s,
 k1 in V/(rpm/s)^(1/2), alpha in V/s. The integral state u1 is integrated exactly for the held
-sign and clipped to the output limit (anti-windup); handover seeds u1 so that u continues.
+sign and clipped to the output limit; on top, a named anti-windup strategy (`antiwindup`:
+none by default, conditional integration, or back-calculation with du/du1 = 1). Handover seeds u1
+so that u continues.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from servo_fts.core.laws.antiwindup import antiwindup_field, check_antiwindup, integrand, tracking_time_field
 from servo_fts.core.laws.base import ControlLaw, LawOutput
 from servo_fts.core.params import spec, validate_dataclass
 
@@ -23,9 +26,12 @@ class STAGains:
     lam: float = field(default=20.0, metadata=spec("1/s", 1e-3, 1e4, "surface slope lambda (eq. 3.5)"))
     k1: float = field(default=20.0, metadata=spec("V/(rpm/s)^0.5", 0.0, 1e4, "square-root gain (eq. 3.19a)"))
     alpha: float = field(default=0.015, metadata=spec("V/s", 0.0, 1e6, "integral gain alpha (eq. 3.19b)"))
+    antiwindup: str = antiwindup_field("none")
+    tracking_time: float = tracking_time_field()
 
     def __post_init__(self) -> None:
         validate_dataclass(self)
+        check_antiwindup(self.antiwindup)
 
 
 class SuperTwisting(ControlLaw):
@@ -54,7 +60,13 @@ class SuperTwisting(ControlLaw):
         sg = ops.sign(s)
         u_sw = -self.gains.k1 * ops.sqrt(ops.abs(s)) * sg
         u = u_sw + self.u1
-        self.u1 = self._clip(self.u1 - self.gains.alpha * sg * dt)
+        gn = self.gains
+        rate = -gn.alpha * sg
+        if gn.antiwindup == "none":
+            self.u1 = self._clip(self.u1 + rate * dt)
+        else:
+            back = 1.0 / gn.tracking_time
+            self.u1 = self._clip(self.u1 + integrand(gn.antiwindup, rate, rate, u, self.u_limit, back, ops) * dt)
         s_dot = (s - self._s_prev) / dt if self._primed else 0.0
         self._s_prev = s
         self._primed = True
