@@ -25,7 +25,7 @@ class ScalarOps:
     @staticmethod
     def sign(x: float) -> float:
         """Signum (eq. 3.15): 0 at 0."""
-        return float((x > 0.0) - (x < 0.0))
+        return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
     @staticmethod
     def clip(x: float, lo: float, hi: float) -> float:
