@@ -32,11 +32,11 @@ setup(
             "eta_monitor = servo_fts.nodes.eta_monitor:main",
             "bringup = servo_fts.nodes.bringup:main",
             # experiments and bags
-            "record = servo_fts.bag.record:main",
-            "experiment = servo_fts.bag.experiment:main",
-            "analyze = servo_fts.bag.analyze:main",
-            "replay = servo_fts.bag.replay:main",
-            "reindex = servo_fts.bag.reindex:main",
+            "record = servo_fts.rostools.record:main",
+            "experiment = servo_fts.experiments.cli:main",
+            "analyze = servo_fts.experiments.analyze:main",
+            "replay = servo_fts.rostools.replay:main",
+            "reindex = servo_fts.bagfile.reindex:main",
             # hardware
             "bridge_emulator = servo_fts.hw.emulator:main",
         ],

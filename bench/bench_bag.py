@@ -2,7 +2,7 @@
 
     python bench/bench_bag.py [--duration 60] [--rate 1000] [--out out/bench_bag]
 
-1. Recording: `servo_fts.bag.synthetic` publishes every servo_fts topic at --rate (9 topics per
+1. Recording: `servo_fts.rostools.synthetic` publishes every servo_fts topic at --rate (9 topics per
    period plus /diagnostics at 1 Hz, reliable) for --duration s while `record` runs as its own
    process; then SIGINT. Reported: published vs recorded per topic (drops), the recorder's CPU
    (take thread, writer thread, whole process) and its queue high-water mark.
@@ -46,11 +46,11 @@ def bench_record(out: Path, duration: float, rate: float) -> dict:
         import shutil
 
         shutil.rmtree(bag)
-    rec = subprocess.Popen([sys.executable, "-m", "servo_fts.bag.record", "-o", str(bag), "--no-params",
+    rec = subprocess.Popen([sys.executable, "-m", "servo_fts.rostools.record", "-o", str(bag), "--no-params",
                             "--stats-json", str(stats)], env=env, start_new_session=True,
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        pub = subprocess.run([sys.executable, "-m", "servo_fts.bag.synthetic", "--rate", str(rate), "--duration",
+        pub = subprocess.run([sys.executable, "-m", "servo_fts.rostools.synthetic", "--rate", str(rate), "--duration",
                               str(duration), "--wait-subscribers", "1"], env=env, capture_output=True, text=True,
                              timeout=duration + 120)
         if pub.returncode != 0:
@@ -63,7 +63,7 @@ def bench_record(out: Path, duration: float, rate: float) -> dict:
             os.killpg(rec.pid, signal.SIGKILL)
             rec.wait()
     ru = resource.getrusage(resource.RUSAGE_CHILDREN)
-    from servo_fts.bag.reader import BagReader
+    from servo_fts.bagfile.reader import BagReader
 
     with BagReader(bag) as r:
         recorded = {t: e.count for t, e in r.topics.items()}
@@ -92,9 +92,9 @@ def _best(fn, n: int = 3) -> float:
 def bench_read(bag: Path) -> dict:
     from rosbags.highlevel import AnyReader
 
-    from servo_fts.bag import decode
-    from servo_fts.bag.analyze import load_run, metrics_of_run
-    from servo_fts.bag.reader import BagReader
+    from servo_fts.bagfile import cdr as decode
+    from servo_fts.bagfile.reader import BagReader
+    from servo_fts.experiments.analyze import load_run, metrics_of_run
 
     with BagReader(bag) as r:
         total = r.message_count

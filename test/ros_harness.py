@@ -19,20 +19,20 @@ Pieces, usable on their own:
   concurrent test runs on one machine never share a domain.
 * `ros_env(domain)`: the environment for child processes (domain, LOCALHOST discovery,
   unbuffered output, PYTHONPATH to this checkout for `installed=False`).
-* `NodeProcess`: one child in its own process group with its output in a log file; `stop()`
-  escalates SIGINT -> SIGTERM -> SIGKILL on the whole group.
+* `NodeProcess` (servo_fts.experiments.launch): one child in its own process group with its output
+  in a log file, killed by the kernel if the test process dies; `stop()` escalates SIGINT ->
+  SIGTERM -> SIGKILL on the whole group.
 * `RosClient`: an rclpy node in the test process with its own Context and executor thread:
   `subscribe` (returns a thread-safe `Recorder`), `publish`, `wait_for`, `set_parameters`,
   `set_parameters_atomically`, `get_parameters` -- the same rcl_interfaces services `ros2 param`
-  uses.
+  uses, through the package's ParamClient. An exception in a callback of the client's executor
+  fails the next `wait_for` (and `close`) with that exception, instead of turning into a timeout.
 """
 
 from __future__ import annotations
 
 import fcntl
 import os
-import signal
-import subprocess
 import sys
 import threading
 import time
@@ -101,48 +101,8 @@ def param_args(params: dict[str, Any] | None) -> list[str]:
     return out
 
 
-# -- processes --------------------------------------------------------------------------------
-class NodeProcess:
-    def __init__(self, cmd: list[str], env: dict[str, str], log_path: Path):
-        self.cmd = cmd
-        self.log_path = log_path
-        self._log = open(log_path, "wb")
-        self.proc = subprocess.Popen(cmd, env=env, stdout=self._log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, start_new_session=True)
-
-    @property
-    def pid(self) -> int:
-        return self.proc.pid
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def output(self) -> str:
-        if not self._log.closed:
-            self._log.flush()
-        return self.log_path.read_text(errors="replace")
-
-    def kill(self, sig: int = signal.SIGKILL) -> None:
-        """Send `sig` to the whole process group (e.g. SIGKILL to simulate a crash)."""
-        try:
-            os.killpg(self.proc.pid, sig)
-        except ProcessLookupError:
-            pass
-
-    def stop(self, timeout: float = 5.0) -> int | None:
-        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
-            if self.proc.poll() is not None:
-                break
-            self.kill(sig)
-            try:
-                self.proc.wait(wait)
-            except subprocess.TimeoutExpired:
-                continue
-        # Children that outlived the leader (none expected) go too.
-        self.kill(signal.SIGKILL)
-        if not self._log.closed:
-            self._log.close()
-        return self.proc.returncode
+# -- processes: the package's launcher (children in their own group, dying with the test process) ----
+from servo_fts.experiments.launch import NodeProcess  # noqa: E402  (re-exported for the tests)
 
 
 # -- the test-side ROS client -----------------------------------------------------------------
@@ -195,21 +155,34 @@ class RosClient:
         self.node = rclpy.create_node(name, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        from servo_fts.rostools.rosutil import ParamClient
+
+        self.params = ParamClient(self.node)  # the executor thread below does the spinning
+        self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
         self._pubs: dict[str, Any] = {}
 
     def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+
         try:
             self.executor.spin()
-        except Exception:
+        except ExternalShutdownException:
             pass
+        except BaseException as exc:  # a failing callback: kept, and raised in the test's thread
+            self.error = exc
+
+    def raise_error(self) -> None:
+        if self.error is not None:
+            raise RuntimeError(f"a callback of the test's ROS client failed: {self.error!r}") from self.error
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=2.0)
         self.node.destroy_node()
         self._rclpy.try_shutdown(context=self.context)
         self._thread.join(timeout=2.0)
+        self.raise_error()
 
     # topics
     def subscribe(self, topic: str, msg_type: Any, qos: Any = None, transform: Callable[[Any], Any] | None = None
@@ -238,6 +211,7 @@ class RosClient:
         """
         deadline = time.monotonic() + timeout
         while True:
+            self.raise_error()
             value = predicate()
             if value:
                 return value
@@ -250,55 +224,30 @@ class RosClient:
             time.sleep(poll)
 
     # parameters (the services `ros2 param set/get` call)
-    def _call(self, srv_type: Any, name: str, request: Any, timeout: float) -> Any:
-        client = self.node.create_client(srv_type, name)
+    def _params(self, fn: Callable[[], Any], what: str) -> Any:
+        from servo_fts.bagfile.errors import BagError
+
+        self.raise_error()
         try:
-            if not client.wait_for_service(timeout_sec=timeout):
-                raise TimeoutError(f"service {name} not available after {timeout} s")
-            future = client.call_async(request)
-            deadline = time.monotonic() + timeout
-            while not future.done():
-                if time.monotonic() > deadline:
-                    raise TimeoutError(f"service {name} did not answer within {timeout} s")
-                time.sleep(0.005)
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
-
-    @staticmethod
-    def _param_msgs(values: dict[str, Any]) -> list[Any]:
-        from rclpy.parameter import Parameter
-
-        return [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+            return fn()
+        except BagError as exc:  # not running / no answer
+            raise TimeoutError(f"{what}: {exc}") from None
 
     def set_parameters(self, node: str, values: dict[str, Any], timeout: float = 10.0) -> list[Any]:
         """One SetParametersResult per parameter, each set on its own (as `ros2 param set`)."""
-        from rcl_interfaces.srv import SetParameters
-
-        req = SetParameters.Request(parameters=self._param_msgs(values))
-        return list(self._call(SetParameters, f"{node}/set_parameters", req, timeout).results)
+        return self._params(lambda: self.params.set_results(node, values, timeout), f"{node}/set_parameters")
 
     def set_parameters_atomically(self, node: str, values: dict[str, Any], timeout: float = 10.0) -> Any:
         """One SetParametersResult for all: either every value is taken or none."""
-        from rcl_interfaces.srv import SetParametersAtomically
-
-        req = SetParametersAtomically.Request(parameters=self._param_msgs(values))
-        return self._call(SetParametersAtomically, f"{node}/set_parameters_atomically", req, timeout).result
+        return self._params(lambda: self.params.set_atomically(node, values, timeout),
+                            f"{node}/set_parameters_atomically")
 
     def describe_parameters(self, node: str, names: list[str], timeout: float = 10.0) -> dict[str, Any]:
         """name -> rcl_interfaces/ParameterDescriptor (as `ros2 param describe`)."""
-        from rcl_interfaces.srv import DescribeParameters
-
-        res = self._call(DescribeParameters, f"{node}/describe_parameters", DescribeParameters.Request(names=names),
-                         timeout)
-        return {d.name: d for d in res.descriptors}
+        return self._params(lambda: self.params.describe(node, names, timeout), f"{node}/describe_parameters")
 
     def get_parameters(self, node: str, names: list[str], timeout: float = 10.0) -> dict[str, Any]:
-        from rcl_interfaces.srv import GetParameters
-        from rclpy.parameter import parameter_value_to_python
-
-        res = self._call(GetParameters, f"{node}/get_parameters", GetParameters.Request(names=names), timeout)
-        return {n: parameter_value_to_python(v) for n, v in zip(names, res.values, strict=True)}
+        return self._params(lambda: self.params.get(node, names, timeout), f"{node}/get_parameters")
 
 
 # -- everything together -----------------------------------------------------------------------
@@ -339,7 +288,7 @@ class RosHarness:
         if not installed:
             env["PYTHONPATH"] = f"{ROOT}{os.pathsep}{env.get('PYTHONPATH', '')}"
         tag = tag or f"{exe}_{len(self.procs)}"
-        p = NodeProcess(cmd, env, self.log_dir / f"{tag}.log")
+        p = NodeProcess(cmd, env, self.log_dir / f"{tag}.log")  # dies with the test process
         self.procs.append(p)
         return p
 

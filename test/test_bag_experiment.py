@@ -21,9 +21,9 @@ import numpy as np
 import pytest
 from ros_harness import NodeProcess, RosHarness, allocate_domain_id, ros_env
 
-from servo_fts.bag import decode
-from servo_fts.bag.analyze import load_run, metrics_of_run, simulate_run
-from servo_fts.bag.reader import BagReader
+from servo_fts.bagfile import cdr as decode
+from servo_fts.bagfile.reader import BagReader
+from servo_fts.experiments.analyze import load_run, metrics_of_run, simulate_run
 
 ROOT = Path(__file__).resolve().parents[1]
 # Lock-step, launched nodes: the recorded loop is the simulator's loop, so the tolerance is float noise.
@@ -41,7 +41,7 @@ def launched_run(tmp_path_factory):
     env = ros_env(lease.domain)
     env["PYTHONPATH"] = f"{ROOT}{os.pathsep}{env.get('PYTHONPATH', '')}"
     try:
-        out = subprocess.run(_py("servo_fts.bag.experiment", "--law", "adftsmc2", "--setpoint", "1200", "--eta", "0.8",
+        out = subprocess.run(_py("servo_fts.experiments.cli", "--law", "adftsmc2", "--setpoint", "1200", "--eta", "0.8",
                                  "--eta-at", "0.5", "--duration", "1.0", "--launch", "-o", str(tmp / "run")),
                              env=env, capture_output=True, text=True, timeout=150, start_new_session=True)
     finally:
@@ -82,7 +82,7 @@ def test_launched_run_is_a_standard_bag(launched_run) -> None:
 
 def test_analyze_writes_tables_and_figures(launched_run) -> None:
     bag, env, tmp = launched_run
-    out = subprocess.run(_py("servo_fts.bag.analyze", str(bag), "-o", str(tmp / "an"), "--sim"), env=env,
+    out = subprocess.run(_py("servo_fts.experiments.analyze", str(bag), "-o", str(tmp / "an"), "--sim"), env=env,
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     import csv
@@ -104,10 +104,10 @@ def test_replay_feeds_a_fresh_eta_monitor(launched_run, tmp_path: Path) -> None:
     try:
         mon = NodeProcess(_py("servo_fts.nodes.eta_monitor"), env, tmp_path / "eta_monitor.log")
         topics = ["fault_detected", "eta_hat_rls", "eta_hat", "applied_voltage", "joint_states"]
-        rec = NodeProcess(_py("servo_fts.bag.record", "-o", str(tmp_path / "replayed"), "--no-params",
+        rec = NodeProcess(_py("servo_fts.rostools.record", "-o", str(tmp_path / "replayed"), "--no-params",
                               "--topics", *topics), env, tmp_path / "record.log")
         procs += [mon, rec]
-        out = subprocess.run(_py("servo_fts.bag.replay", str(bag), "--topics", "eta_hat", "applied_voltage",
+        out = subprocess.run(_py("servo_fts.rostools.replay", str(bag), "--topics", "eta_hat", "applied_voltage",
                                  "joint_states", "--rate", "2", "--wait-for-subscribers", "20",
                                  "--min-subscribers", "2"),  # eta_monitor and the recorder
                              env=env, capture_output=True, text=True, timeout=120)
@@ -131,7 +131,7 @@ def test_experiment_against_running_nodes(tmp_path: Path) -> None:
         h.start("controller", params={"gain_set": "retuned"}, installed=False)
         env = dict(h.env)
         env["PYTHONPATH"] = f"{ROOT}{os.pathsep}{env.get('PYTHONPATH', '')}"
-        out = subprocess.run(_py("servo_fts.bag.experiment", "--law", "adftsmc2", "--setpoint", "1200", "--eta", "0.5",
+        out = subprocess.run(_py("servo_fts.experiments.cli", "--law", "adftsmc2", "--setpoint", "1200", "--eta", "0.5",
                                  "--eta-at", "0.3", "--duration", "1.0", "-o", str(tmp_path / "run")),
                              env=env, capture_output=True, text=True, timeout=120)
         assert out.returncode == 0, out.stderr[-3000:] + h.logs()

@@ -11,21 +11,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from hypothesis import given, settings
+from bag_check import _deserialize, assert_same_as_rosbags
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64, Float64MultiArray, MultiArrayDimension
 
-from servo_fts.bag import decode
-from servo_fts.bag.errors import BagError
-from servo_fts.bag.reader import BagReader
-from servo_fts.bag.reindex import reindex
-from servo_fts.bag.topics import SIGNAL_NAMES, TOPICS, default_offered_qos
-from servo_fts.bag.writer import BagWriter
+from servo_fts.bagfile import cdr as decode
+from servo_fts.bagfile.errors import BagError
+from servo_fts.bagfile.reader import BagReader
+from servo_fts.bagfile.reindex import reindex
+from servo_fts.bagfile.writer import BagWriter
+from servo_fts.rostools.topics import SIGNAL_NAMES, TOPICS, default_offered_qos
 
 ROOT = Path(__file__).resolve().parents[1]
 T0 = 1_700_000_000_000_000_000
+RECORD = "servo_fts.rostools.record"
 
 
 def _env() -> dict[str, str]:
@@ -46,19 +48,30 @@ def _js(k: int) -> JointState:
 
 def _sig(k: int) -> Float64MultiArray:
     m = Float64MultiArray(data=[float(k + i) for i in range(len(SIGNAL_NAMES))])
-    m.layout.dim = [MultiArrayDimension(label=",".join(SIGNAL_NAMES), size=9, stride=9)]
+    m.layout.dim = [MultiArrayDimension(label=",".join(SIGNAL_NAMES), size=len(SIGNAL_NAMES),
+                                        stride=len(SIGNAL_NAMES))]
     return m
 
 
-def write_bag(path: Path, n: int = 2000, chunk_size: int = 256 * 1024, experiment: dict | None = None) -> Path:
-    """A bag as the recorder writes it: our topics at 1 kHz, n samples."""
+def _cmd(k: int) -> JointState:
+    """voltage_command as the controller sends it: effort[0] = V, the stamp of the sample it answers."""
+    m = JointState(name=["pms_motor"], effort=[k * 0.25])
+    m.header.stamp = _js(k).header.stamp
+    return m
+
+
+def write_bag(path: Path, n: int = 2000, chunk_size: int = 256 * 1024, experiment: dict | None = None,
+              legacy_command: bool = False) -> Path:
+    """A bag as the recorder writes it: our topics at 1 kHz, n samples (legacy: Float64 voltage_command)."""
     w = BagWriter(path, chunk_size=chunk_size, experiment=experiment or {"law": "adftsmc2", "test": True})
-    ch = {t: w.add_topic(t, TOPICS[t], [default_offered_qos(t)])
+    types = dict(TOPICS, **({"/voltage_command": "std_msgs/msg/Float64"} if legacy_command else {}))
+    ch = {t: w.add_topic(t, types[t], [default_offered_qos(t)])
           for t in ("/joint_states", "/voltage_command", "/controller_signals", "/fault_detected")}
     for k in range(n):
         ts = T0 + k * 1_000_000
+        cmd = Float64(data=k * 0.25) if legacy_command else _cmd(k)
         w.write(ch["/joint_states"], ts, serialize_message(_js(k)), ts)
-        w.write(ch["/voltage_command"], ts + 1, serialize_message(Float64(data=k * 0.25)), ts)
+        w.write(ch["/voltage_command"], ts + 1, serialize_message(cmd), ts)
         w.write(ch["/controller_signals"], ts + 2, serialize_message(_sig(k)), ts)
         w.write(ch["/fault_detected"], ts + 3, serialize_message(Bool(data=k % 3 == 0)), ts)
     w.close()
@@ -67,7 +80,9 @@ def write_bag(path: Path, n: int = 2000, chunk_size: int = 256 * 1024, experimen
 
 @pytest.fixture(scope="module")
 def bag(tmp_path_factory) -> Path:
-    return write_bag(tmp_path_factory.mktemp("fmt") / "bag")
+    path = write_bag(tmp_path_factory.mktemp("fmt") / "bag")
+    assert assert_same_as_rosbags(path) == 8000
+    return path
 
 
 def test_layout_and_metadata(bag: Path) -> None:
@@ -116,7 +131,7 @@ def test_three_readers_agree(bag: Path) -> None:
     with BagReader(bag) as r:
         s = r.scan()
         ours_js = decode.joint_states(s["/joint_states"])
-        ours_u = decode.float64(s["/voltage_command"])
+        ours_u = decode.joint_states(s["/voltage_command"]).effort
         names, ours_sig = decode.multiarray(s["/controller_signals"])
         ours_b = decode.boolean(s["/fault_detected"])
         assert r.experiment == {"law": "adftsmc2", "test": True}
@@ -126,6 +141,7 @@ def test_three_readers_agree(bag: Path) -> None:
     np.testing.assert_allclose(ours_js.stamp, k * 1e-3, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(ours_u, 0.25 * k)
     np.testing.assert_array_equal(ours_sig[:, 8], k + 8.0)
+    np.testing.assert_array_equal(ours_sig[:, names.index("supervisor")], k + 13.0)
     np.testing.assert_array_equal(ours_b, k % 3 == 0)
 
     mc: dict[str, list] = {}
@@ -133,15 +149,56 @@ def test_three_readers_agree(bag: Path) -> None:
         for _, ch, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
             mc.setdefault(ch.topic, []).append(msg)
     np.testing.assert_array_equal([m.velocity[0] for m in mc["/joint_states"]], ours_js.velocity)
-    np.testing.assert_array_equal([m.data for m in mc["/voltage_command"]], ours_u)
+    np.testing.assert_array_equal([m.effort[0] for m in mc["/voltage_command"]], ours_u)
     np.testing.assert_array_equal([list(m.data) for m in mc["/controller_signals"]], ours_sig)
 
     with AnyReader([bag]) as ar:
         conns = {c.topic: c for c in ar.connections}
         assert conns["/joint_states"].msgcount == 2000
         msgs = ar.messages(connections=[conns["/voltage_command"]])
-        vals = [ar.deserialize(raw, c.msgtype).data for c, _, raw in msgs]
+        vals = [_deserialize(bytes(raw), c.msgtype).effort[0] for c, _, raw in msgs]
     np.testing.assert_array_equal(vals, ours_u)
+
+
+def test_old_bags_with_float64_voltage_command_still_read(tmp_path: Path) -> None:
+    path = write_bag(tmp_path / "old", n=300, legacy_command=True)
+    assert assert_same_as_rosbags(path) == 1200
+    with BagReader(path) as r:
+        assert r.topics["/voltage_command"].type == "std_msgs/msg/Float64"
+        np.testing.assert_array_equal(decode.float64(r.scan(["/voltage_command"])["/voltage_command"]),
+                                      0.25 * np.arange(300))
+
+
+def test_compressed_chunks_read_into_an_owned_buffer(tmp_path: Path) -> None:
+    """A zstd-compressed bag (as `ros2 bag record --compression-mode message` or others may write):
+    same values as rosbags, and the series do not hold a copy of the file."""
+    from mcap.writer import CompressionType, Writer
+
+    from servo_fts.bagfile.msgdefs import full_definition
+
+    path = tmp_path / "z"
+    path.mkdir()
+    with open(path / "z_0.mcap", "wb") as f:
+        w = Writer(f, chunk_size=4096, compression=CompressionType.ZSTD)
+        w.start(profile="ros2", library="test")
+        sid = w.register_schema("sensor_msgs/msg/JointState", "ros2msg",
+                                full_definition("sensor_msgs/msg/JointState").encode())
+        cid = w.register_channel("/joint_states", "cdr", sid)
+        for k in range(500):
+            w.add_message(cid, T0 + k, serialize_message(_js(k)), T0 + k)
+        w.finish()
+    from servo_fts.bagfile.reindex import reindex
+
+    reindex(path)  # writes metadata.yaml for a complete file
+    assert assert_same_as_rosbags(path) == 500
+    from mcap.reader import make_reader
+
+    with open(path / "z_0.mcap", "rb") as f:
+        records = sum(ci.uncompressed_size for ci in make_reader(f).get_summary().chunk_indexes)
+    with BagReader(path) as r:
+        s = r.scan()["/joint_states"]
+    assert s.buf.size == records  # the decompressed records, not the file plus them
+    assert decode.joint_states(s).velocity[-1] == 0.5 * 499
 
 
 @settings(max_examples=25, deadline=None)
@@ -163,17 +220,21 @@ def test_joint_state_roundtrip_any_layout(tmp_path_factory, values: list[float],
 
 
 def _complete_chunk_messages(data: bytes) -> int:
-    """Messages in the chunks that lie completely in `data` (independent count, mcap's StreamReader)."""
+    """Messages in the intact chunks that lie completely in `data` (independent count: mcap's StreamReader,
+    CRC-checked chunk by chunk)."""
     import io
 
-    from mcap.records import Chunk
+    from mcap.records import Chunk, Message
     from mcap.stream_reader import StreamReader, breakup_chunk
 
     n = 0
     try:
         for rec in StreamReader(io.BytesIO(data), emit_chunks=True).records:
             if isinstance(rec, Chunk):
-                n += sum(1 for x in breakup_chunk(rec) if type(x).__name__ == "Message")
+                try:
+                    n += sum(1 for x in breakup_chunk(rec, validate_crc=True) if isinstance(x, Message))
+                except ValueError:  # a CRC mismatch: the chunk is damaged
+                    pass
     except Exception:  # the truncated tail
         pass
     return n
@@ -196,7 +257,7 @@ def test_reindex_keeps_every_complete_chunk(tmp_path: Path, cut: float) -> None:
     with BagReader(killed) as r:
         assert r.message_count == expected
         assert r.experiment == {"law": "adftsmc2", "test": True}
-        u = decode.float64(r.scan(["/voltage_command"])["/voltage_command"])
+        u = decode.joint_states(r.scan(["/voltage_command"])["/voltage_command"]).effort
     np.testing.assert_array_equal(u, 0.25 * np.arange(u.size))  # a prefix, nothing reordered or corrupted
     from rosbags.highlevel import AnyReader
 
@@ -213,6 +274,107 @@ def test_reindex_of_a_complete_bag_only_rewrites_metadata(tmp_path: Path, bag: P
     assert yaml.safe_load((b / "metadata.yaml").read_text())["rosbag2_bagfile_information"]["message_count"] == 8000
 
 
+# -- damaged bags: detected, never analysed as if whole; reindex keeps every intact chunk -------
+def _flip(data: bytes, *positions: int) -> bytes:
+    b = bytearray(data)
+    for pos in positions:
+        b[pos] ^= 0x10
+    return bytes(b)
+
+
+def _chunk_spans(data: bytes) -> list[tuple[int, int]]:
+    """(start, end) of every chunk record, from the mcap library's summary."""
+    import io
+
+    from mcap.reader import make_reader
+
+    s = make_reader(io.BytesIO(data)).get_summary()
+    return [(c.chunk_start_offset, c.chunk_start_offset + 9 + c.chunk_length) for c in s.chunk_indexes]
+
+
+def _check_prefix_values(bag: Path) -> int:
+    """Every recovered voltage_command still says 0.25 k for its own sample k (nothing garbled)."""
+    with BagReader(bag) as r:
+        s = r.scan(["/voltage_command"])["/voltage_command"]
+    cmd = decode.joint_states(s)
+    k = np.round(cmd.stamp * 1000).astype(int)
+    np.testing.assert_array_equal(cmd.effort, 0.25 * k)
+    return len(s)
+
+
+def test_flipped_bits_are_detected_and_reindex_drops_only_the_bad_chunk(tmp_path: Path) -> None:
+    src = write_bag(tmp_path / "src", n=3000, chunk_size=32 * 1024)
+    data = (src / "src_0.mcap").read_bytes()
+    spans = _chunk_spans(data)
+    start, end = spans[len(spans) // 2]
+    bad = tmp_path / "bad"
+    shutil.copytree(src, bad)
+    (bad / "src_0.mcap").write_bytes(_flip(data, (start + end) // 2, (start + end) // 2 + 7))
+    with pytest.raises(BagError, match=r"damaged.*reindex"):
+        BagReader(bad)
+    _assert_clean_failure(run_tool("servo_fts.experiments.analyze", str(bad), "-o", str(tmp_path / "o")), "damaged")
+    _assert_clean_failure(run_tool("servo_fts.rostools.replay", str(bad)), "damaged")
+    proc = run_tool("servo_fts.bagfile.reindex", str(bad), "--no-backup")
+    assert proc.returncode == 0, proc.stderr
+    assert "dropped a damaged chunk at byte" in proc.stdout and f"byte {start}" in proc.stdout
+    assert (bad / "src_0.mcap.damaged").exists()  # something was lost: the original stays, --no-backup or not
+    n = _check_prefix_values(bad)
+    with BagReader(src) as r:
+        total = r.message_count
+    with BagReader(bad) as r:
+        assert 0 < total - r.message_count <= 4 * 400 and r.experiment == {"law": "adftsmc2", "test": True}
+    assert n > 2000
+    assert_same_as_rosbags(bad)
+
+
+def test_truncated_bag_with_a_bad_chunk_early_keeps_all_later_chunks(tmp_path: Path) -> None:
+    src = write_bag(tmp_path / "src", n=3000, chunk_size=16 * 1024)
+    data = (src / "src_0.mcap").read_bytes()
+    spans = _chunk_spans(data)
+    start, end = spans[2]
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    part = _flip(data[: int(len(data) * 0.9)], (start + end) // 2)
+    (killed / "killed_0.mcap").write_bytes(part)
+    rep = reindex(killed)
+    assert len(rep.bad_chunks) == 1 and rep.bytes_dropped > 0 and rep.lost_anything
+    good = _complete_chunk_messages(part)  # the mcap library's count over the intact chunks
+    assert rep.messages == good > 2000
+    assert _check_prefix_values(killed) > 400
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.integers(min_value=0), min_size=1, max_size=8), st.binary(min_size=0, max_size=64),
+       st.booleans())
+def test_random_damage_is_refused_or_harmless(tmp_path_factory, bag: Path, flips: list[int], junk: bytes,
+                                              cut: bool) -> None:
+    """Random flipped bytes, appended junk or a cut: the reader refuses the file (BagError naming reindex)
+    or reads exactly the original messages; reindex then recovers without raising anything else."""
+    data = (bag / "bag_0.mcap").read_bytes()
+    bad = _flip(data, *[f % len(data) for f in flips])
+    bad = bad[: len(bad) * 2 // 3] + junk if cut else bad
+    path = tmp_path_factory.mktemp("dmg") / "bag"
+    path.mkdir()
+    shutil.copy(bag / "metadata.yaml", path / "metadata.yaml")
+    (path / "bag_0.mcap").write_bytes(bad)
+    try:
+        with BagReader(path) as r:
+            got = r.scan(["/voltage_command"])["/voltage_command"]
+            effort = decode.joint_states(got).effort
+        np.testing.assert_array_equal(effort, 0.25 * np.arange(2000))
+    except BagError as exc:
+        assert "reindex" in str(exc) or "not an MCAP file" in str(exc) or "metadata" in str(exc)
+    try:
+        reindex(path)
+    except BagError as exc:
+        assert "not an MCAP file" in str(exc)
+        return
+    with BagReader(path) as r:
+        has_commands = "/voltage_command" in r.topics
+    if has_commands:
+        _check_prefix_values(path)
+
+
 # -- bad input: a clear message, a non-zero exit, no traceback ---------------------------------
 def _assert_clean_failure(proc: subprocess.CompletedProcess, *needles: str) -> None:
     assert proc.returncode != 0, proc.stdout + proc.stderr
@@ -222,23 +384,23 @@ def _assert_clean_failure(proc: subprocess.CompletedProcess, *needles: str) -> N
 
 
 def test_errors_missing_and_truncated_bags(tmp_path: Path, bag: Path) -> None:
-    _assert_clean_failure(run_tool("servo_fts.bag.analyze", str(tmp_path / "nope"), "-o", str(tmp_path / "o")),
+    _assert_clean_failure(run_tool("servo_fts.experiments.analyze", str(tmp_path / "nope"), "-o", str(tmp_path / "o")),
                           "no bag at")
     cut = tmp_path / "cut"
     cut.mkdir()
     shutil.copy(bag / "metadata.yaml", cut / "metadata.yaml")
     (cut / "bag_0.mcap").write_bytes((bag / "bag_0.mcap").read_bytes()[:50_000])
-    _assert_clean_failure(run_tool("servo_fts.bag.analyze", str(cut), "-o", str(tmp_path / "o")),
+    _assert_clean_failure(run_tool("servo_fts.experiments.analyze", str(cut), "-o", str(tmp_path / "o")),
                           "truncated", "reindex")
-    _assert_clean_failure(run_tool("servo_fts.bag.replay", str(cut)), "truncated")
+    _assert_clean_failure(run_tool("servo_fts.rostools.replay", str(cut)), "truncated")
     nomcap = tmp_path / "nomcap"
     nomcap.mkdir()
     (nomcap / "x.txt").write_text("hello")
-    _assert_clean_failure(run_tool("servo_fts.bag.reindex", str(nomcap)), "no .mcap")
+    _assert_clean_failure(run_tool("servo_fts.bagfile.reindex", str(nomcap)), "no .mcap")
     junk = tmp_path / "junk"
     junk.mkdir()
     (junk / "junk_0.mcap").write_bytes(b"not an mcap file at all")
-    _assert_clean_failure(run_tool("servo_fts.bag.reindex", str(junk)), "not an MCAP file")
+    _assert_clean_failure(run_tool("servo_fts.bagfile.reindex", str(junk)), "not an MCAP file")
 
 
 def test_error_bag_from_another_program(tmp_path: Path) -> None:
@@ -255,22 +417,74 @@ def test_error_bag_from_another_program(tmp_path: Path) -> None:
             w.write(c, T0 + i, ts.serialize_cdr(String(data=f"hi {i}"), String.__msgtype__))
     with BagReader(path) as r:
         assert r.topics["/chatter"].count == 5 and r.experiment is None
-    proc = run_tool("servo_fts.bag.analyze", str(path), "-o", str(tmp_path / "o"))
+    proc = run_tool("servo_fts.experiments.analyze", str(path), "-o", str(tmp_path / "o"))
     _assert_clean_failure(proc, "none of the servo_fts topics", "/chatter")
 
 
 def test_errors_of_record_options(tmp_path: Path, bag: Path) -> None:
-    _assert_clean_failure(run_tool("servo_fts.bag.record", "-o", str(tmp_path / "x"), "--topics", "joint_state"),
+    _assert_clean_failure(run_tool("servo_fts.rostools.record", "-o", str(tmp_path / "x"), "--topics", "joint_state"),
                           "unknown topic 'joint_state'")
-    _assert_clean_failure(run_tool("servo_fts.bag.record", "-o", str(bag)), "already exists", "--overwrite")
+    _assert_clean_failure(run_tool("servo_fts.rostools.record", "-o", str(bag)), "already exists", "--overwrite")
     blocker = tmp_path / "a_file"
     blocker.write_text("")
-    _assert_clean_failure(run_tool("servo_fts.bag.record", "-o", str(blocker / "bag")), "cannot create bag directory")
-    _assert_clean_failure(run_tool("servo_fts.bag.analyze", str(bag), "-o", str(blocker / "out")),
+    _assert_clean_failure(run_tool(RECORD, "-o", str(blocker / "bag")), "cannot create bag directory")
+    _assert_clean_failure(run_tool("servo_fts.experiments.analyze", str(bag), "-o", str(blocker / "out")),
                           "cannot create output directory")
-    _assert_clean_failure(run_tool("servo_fts.bag.replay", str(bag), "--topics", "nothere"), "no topic /nothere")
+    _assert_clean_failure(run_tool("servo_fts.rostools.replay", str(bag), "--topics", "nothere"), "no topic /nothere")
     notbag = tmp_path / "notbag"
     notbag.mkdir()
     (notbag / "data.csv").write_text("1,2\n")
-    _assert_clean_failure(run_tool("servo_fts.bag.record", "-o", str(notbag), "--overwrite"), "not a bag directory")
+    _assert_clean_failure(run_tool(RECORD, "-o", str(notbag), "--overwrite"), "not a bag directory")
     assert (notbag / "data.csv").exists()  # --overwrite never deletes something that is not a bag
+    _assert_clean_failure(run_tool(RECORD, "-o", str(tmp_path / "y"), "--stats-json", str(blocker / "s.json")),
+                          "--stats-json")  # checked before recording, not after
+
+
+@pytest.mark.parametrize("tool", [RECORD, "servo_fts.rostools.replay", "servo_fts.bagfile.reindex",
+                                  "servo_fts.experiments.analyze", "servo_fts.experiments.cli"])
+def test_misspelt_options_are_errors(tmp_path: Path, bag: Path, tool: str) -> None:
+    """`record --duraton 1` must not record forever: every unknown option is refused (ROS ones too)."""
+    positional = [str(bag)] if tool.endswith(("replay", "reindex", "analyze")) else []
+    proc = run_tool(tool, *positional, "--duraton", "1", "-o", str(tmp_path / "x"))
+    _assert_clean_failure(proc, "unrecognized arguments: --duraton")
+    assert not (tmp_path / "x").exists()
+
+
+def test_bad_ros_args_are_one_line_errors(tmp_path: Path) -> None:
+    proc = run_tool(RECORD, "-o", str(tmp_path / "x"), "--no-params", "--ros-args", "--bogus-ros-flag")
+    _assert_clean_failure(proc, "record: error: bad --ros-args")
+
+
+def test_user_values_are_never_replaced_by_defaults() -> None:
+    """`--setpoint 0` is a set point of 0 rpm, not the default 1200; `--duration 0` is refused, not 2 s."""
+    from servo_fts.experiments.cli import _parser, _spec
+
+    spec = _spec(_parser().parse_args(["--setpoint", "0", "--seed", "0", "-o", "x"]))
+    assert spec.scenario.reference.value_at(0.0) == 0.0 and spec.scenario.seed == 0
+    with pytest.raises(BagError, match="duration"):
+        _spec(_parser().parse_args(["--duration", "0", "-o", "x"]))
+    with pytest.raises(BagError, match="--eta-at"):
+        _spec(_parser().parse_args(["--eta-at", "1.0", "-o", "x"]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.text(alphabet=st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"),
+                        max_size=12), max_size=5))
+def test_random_options_never_traceback(argv: list[str]) -> None:
+    """analyze and reindex (no ROS) on random option strings: exit 0/1/2 with a message, never a traceback."""
+    import contextlib
+    import io
+
+    from servo_fts.bagfile import reindex as reindex_mod
+    from servo_fts.experiments import analyze as analyze_mod
+
+    for main in (analyze_mod.main, reindex_mod.main):
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            try:
+                rc = main(["--no-figures", "-o", "/nonexistent_dir_for_test/x", *argv] if main is analyze_mod.main
+                          else argv)
+            except SystemExit as exc:  # argparse's usage error
+                rc = exc.code
+        assert rc in (0, 1, 2), (argv, rc, err.getvalue())
+        assert "Traceback" not in err.getvalue()

@@ -2,7 +2,7 @@
 
 Each test runs in its own ROS_DOMAIN_ID with LOCALHOST discovery (ros_harness); every process
 started here is in its own process group and is stopped (SIGINT -> SIGTERM -> SIGKILL) in teardown.
-The publisher is `servo_fts.bag.synthetic` (every servo_fts topic at 1 kHz, reliable).
+The publisher is `servo_fts.rostools.synthetic` (every servo_fts topic at 1 kHz, reliable).
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 from ros_harness import NodeProcess, allocate_domain_id, ros_env
 
-from servo_fts.bag import decode
-from servo_fts.bag.errors import BagError
-from servo_fts.bag.reader import BagReader
+from servo_fts.bagfile import cdr as decode
+from servo_fts.bagfile.errors import BagError
+from servo_fts.bagfile.reader import BagReader
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -48,7 +48,7 @@ def _py(*args: str) -> list[str]:
 
 
 def _publish(env: dict, tmp_path: Path, duration: float) -> dict[str, int]:
-    out = subprocess.run(_py("servo_fts.bag.synthetic", "--rate", "1000", "--duration", str(duration),
+    out = subprocess.run(_py("servo_fts.rostools.synthetic", "--rate", "1000", "--duration", str(duration),
                              "--wait-subscribers", "1"), env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout.strip().splitlines()[-1])["counts"]
@@ -57,7 +57,7 @@ def _publish(env: dict, tmp_path: Path, duration: float) -> dict[str, int]:
 def test_nothing_lost_at_1khz_and_sigint_leaves_a_complete_bag(tmp_path: Path, env: dict, procs: list) -> None:
     bag = tmp_path / "bag"
     stats = tmp_path / "stats.json"
-    rec = NodeProcess(_py("servo_fts.bag.record", "-o", str(bag), "--no-params", "--stats-json", str(stats)),
+    rec = NodeProcess(_py("servo_fts.rostools.record", "-o", str(bag), "--no-params", "--stats-json", str(stats)),
                       env, tmp_path / "record.log")
     procs.append(rec)
     published = _publish(env, tmp_path, 4.0)
@@ -77,10 +77,10 @@ def test_nothing_lost_at_1khz_and_sigint_leaves_a_complete_bag(tmp_path: Path, e
 
 def test_sigkill_then_reindex_keeps_every_complete_chunk(tmp_path: Path, env: dict, procs: list) -> None:
     bag = tmp_path / "bag"
-    rec = NodeProcess(_py("servo_fts.bag.record", "-o", str(bag), "--no-params", "--chunk-size", "16384"),
+    rec = NodeProcess(_py("servo_fts.rostools.record", "-o", str(bag), "--no-params", "--chunk-size", "16384"),
                       env, tmp_path / "record.log")
     procs.append(rec)
-    pub = subprocess.Popen(_py("servo_fts.bag.synthetic", "--rate", "1000", "--duration", "6",
+    pub = subprocess.Popen(_py("servo_fts.rostools.synthetic", "--rate", "1000", "--duration", "6",
                                "--wait-subscribers", "1"), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                            start_new_session=True)
     try:
@@ -104,11 +104,12 @@ def test_sigkill_then_reindex_keeps_every_complete_chunk(tmp_path: Path, env: di
     from test_bag_format import _complete_chunk_messages
 
     expected = _complete_chunk_messages(data)
-    out = subprocess.run(_py("servo_fts.bag.reindex", str(bag)), env=env, capture_output=True, text=True, timeout=60)
+    out = subprocess.run(_py("servo_fts.bagfile.reindex", str(bag)), env=env, capture_output=True, text=True,
+                         timeout=60)
     assert out.returncode == 0, out.stderr
     with BagReader(bag) as r:
         assert r.message_count == expected > 0
-        u = decode.float64(r.scan(["/voltage_command"])["/voltage_command"])
+        u = decode.joint_states(r.scan(["/voltage_command"])["/voltage_command"]).effort
         assert r.experiment["recorded_by"] == "servo_fts record"
     # What survived is the beginning of the run, without gaps: 1.0 + 0.001 k for k = 0..n-1.
     np.testing.assert_allclose(u, 1.0 + 0.001 * np.arange(u.size), rtol=0, atol=1e-12)

@@ -12,7 +12,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from servo_fts.backends import SimBackend
-from servo_fts.bag.writer import BagWriter
+from servo_fts.bagfile.writer import BagWriter
 from servo_fts.core.plant import PMSParams, SensorParams
 from servo_fts.nodes.msgs import stamp
 

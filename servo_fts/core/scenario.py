@@ -144,6 +144,28 @@ class Scenario:
     def with_(self, **changes: Any) -> Scenario:
         return replace(self, **changes)
 
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (JSON/YAML shaped) that `from_dict` reads back to an equal Scenario."""
+        from dataclasses import asdict
+
+        def plain(v: Any) -> Any:  # NaN (e.g. an unset gain) as None; JSON has no NaN
+            return None if isinstance(v, float) and math.isnan(v) else v
+
+        return {
+            "law": self.law,
+            "gains": {k: plain(v) for k, v in asdict(self.gains).items()},
+            "plant": asdict(self.plant),
+            "sensor": asdict(self.sensor),
+            "differentiator": asdict(self.differentiator),
+            "reference": [asdict(e) for e in self.reference.events],
+            "faults": {"initial": asdict(self.faults.initial), "events": [asdict(e) for e in self.faults.events]},
+            "duration": self.duration,
+            "rate_hz": self.rate_hz,
+            "seed": self.seed,
+            "u_limit": self.u_limit,
+            "name": self.name,
+        }
+
 
 def _number(name: str, v: Any) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):

@@ -8,7 +8,8 @@ Layout, as `ros2 bag record -s mcap` writes it (rosbag2 Jazzy):
                               topic_type_hash; chunked (uncompressed, `chunk_size`), message
                               indexes, chunk/metadata indexes and statistics in the summary;
                               metadata records "servo_fts.experiment" (at the start) and
-                              "rosbag2" (serialized_metadata, at the end).
+                              "rosbag2" (serialized_metadata, at the end); chunk, data-section
+                              and summary CRCs.
 
 Crash safety: every finished chunk is written straight through to the OS (no user-space
 buffer), and a chunk is finished when it reaches `chunk_size` bytes or when `flush_due()` finds
@@ -31,8 +32,8 @@ import yaml
 from mcap.writer import CompressionType, Writer
 
 import servo_fts
-from servo_fts.bag.errors import BagError
-from servo_fts.bag.msgdefs import full_definition, type_hash
+from servo_fts.bagfile.errors import BagError
+from servo_fts.bagfile.msgdefs import full_definition, type_hash
 
 METADATA_FILE = "metadata.yaml"
 EXPERIMENT_RECORD = "servo_fts.experiment"
@@ -187,7 +188,9 @@ class BagWriter:
         self.file_name = file_name or f"{self.path.name}_0.mcap"
         self.mcap_path = self.path / self.file_name
         self._stream = _WriteThrough(self.mcap_path)
-        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.NONE)
+        # Data-section CRC too: the reader then detects damage anywhere in the file, metadata records included.
+        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.NONE,
+                              enable_data_crcs=True)
         self._writer.start(profile="ros2", library=library_id())
         self._schemas: dict[str, int] = {}
         self._topics: dict[str, tuple[int, TopicInfo]] = {}
@@ -229,6 +232,11 @@ class BagWriter:
         )
         self._topics[name] = (channel_id, info)
         self._by_channel[channel_id] = info
+        # mcap puts the schema and channel records into the open chunk; finishing it here keeps them
+        # in a small chunk of their own, so a damaged data chunk never takes a topic's definition along.
+        self._writer.flush()
+        self._last_flush = time.monotonic()
+        self._pending = 0
         return channel_id
 
     def channel(self, name: str) -> int:
@@ -298,6 +306,12 @@ class BagWriter:
             self._stream.close()
         write_metadata_yaml(self.path, doc)
         return self.path
+
+    def abandon(self) -> None:
+        """Close the file as it is, unfinished (after a failed write); its complete chunks stay for reindex."""
+        if not self.closed:
+            self.closed = True
+            self._stream.close()
 
     def __enter__(self) -> BagWriter:
         return self

@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from servo_fts.bag.errors import BagError, cli
-from servo_fts.bag.msgdefs import msg_class
-from servo_fts.bag.reader import BagReader
+from servo_fts.bagfile.errors import BagError, cli
+from servo_fts.bagfile.reader import BagReader
+from servo_fts.rostools.rosutil import msg_class
 
 
 def _qos(profiles: Any) -> Any:
@@ -30,7 +30,8 @@ def _qos(profiles: Any) -> Any:
     p = profiles[0] if isinstance(profiles, list) and profiles and isinstance(profiles[0], dict) else {}
     rel = ReliabilityPolicy.BEST_EFFORT if p.get("reliability") == "best_effort" else ReliabilityPolicy.RELIABLE
     dur = DurabilityPolicy.TRANSIENT_LOCAL if p.get("durability") == "transient_local" else DurabilityPolicy.VOLATILE
-    depth = max(10, int(p.get("depth", 10) or 10))
+    depth = p.get("depth", 10)
+    depth = max(10, depth) if isinstance(depth, int) and not isinstance(depth, bool) else 10
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=rel, durability=dur)
 
 
@@ -87,7 +88,11 @@ class Replay:
 
 @cli("replay")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="replay", description="Republish a bag's topics with their original timing.")
+    from servo_fts.rostools.rosutil import init_ros, shutdown_ros, split_ros_args, stop_event_on_signals
+
+    own, ros_argv = split_ros_args(argv)
+    ap = argparse.ArgumentParser(prog="replay", description="Republish a bag's topics with their original timing.",
+                                 epilog="ROS options go after --ros-args")
     ap.add_argument("bag")
     ap.add_argument("--rate", type=float, default=1.0, help="playback speed factor (2 = twice as fast)")
     ap.add_argument("--start-offset", type=float, default=0.0, help="skip the first S seconds of the bag")
@@ -95,17 +100,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
                     help="wait up to S s for every topic to have --min-subscribers subscribers before starting")
     ap.add_argument("--min-subscribers", type=int, default=1, metavar="N")
-    args, ros_args = ap.parse_known_args(argv)
-    if not args.rate > 0:
+    args = ap.parse_args(own)
+    if not 0 < args.rate <= 1e6:
         raise BagError("--rate must be a positive factor")
-    if args.start_offset < 0:
+    if not 0 <= args.wait_for_subscribers <= 3600:
+        raise BagError("--wait-for-subscribers must be in [0, 3600] s")
+    if not 0 <= args.start_offset < 1e9:
         raise BagError("--start-offset must be >= 0 s")
-    topics = [t for item in (args.topics or []) for t in item.split(",") if t.strip()] or None
+    topics = None
+    if args.topics is not None:
+        topics = [t.strip() for item in args.topics for t in item.split(",") if t.strip()]
+        if not topics:
+            raise BagError("--topics: give at least one topic name (or leave the option out for all)")
     rp = Replay(args.bag, topics, args.start_offset)
-    from servo_fts.bag.rosutil import init_ros, shutdown_ros, stop_event_on_signals
-
     stop = stop_event_on_signals()
-    init_ros(ros_args)
+    init_ros(ros_argv)
     try:
         import rclpy
 

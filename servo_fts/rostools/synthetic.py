@@ -1,10 +1,11 @@
 """A stand-in publisher of every servo_fts topic (for tests and bench/bench_bag.py).
 
-    python -m servo_fts.bag.synthetic --rate 1000 --duration 5 [--wait-subscribers N]
+    python -m servo_fts.rostools.synthetic --rate 1000 --duration 5 [--wait-subscribers N]
 
 Publishes joint_states, applied_voltage, voltage_command, setpoint_rpm, eta_hat,
 controller_signals, fault_detected, eta_hat_rls and /clock once per period (the loop's topics
-at the driver's rate), /diagnostics at 1 Hz, with the message layouts the nodes use; prints the
+at the driver's rate), /diagnostics at 1 Hz,
+one fault_events message at the start, with the message layouts the nodes use; prints the
 number of messages published per topic as JSON on stdout when done.
 """
 
@@ -16,7 +17,7 @@ import math
 import sys
 import time
 
-from servo_fts.bag.topics import JOINT, SIGNAL_NAMES
+from servo_fts.rostools.topics import FAULT_STATUS, JOINT, SIGNAL_NAMES
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Bool, Float64, Float64MultiArray, MultiArrayDimension
@@ -42,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     pubs = {
         "joint_states": node.create_publisher(JointState, "joint_states", q),
         "applied_voltage": node.create_publisher(Float64, "applied_voltage", q),
-        "voltage_command": node.create_publisher(Float64, "voltage_command", q),
+        "voltage_command": node.create_publisher(JointState, "voltage_command", q),
         "setpoint_rpm": node.create_publisher(Float64, "setpoint_rpm", q),
         "eta_hat": node.create_publisher(Float64, "eta_hat", q),
         "controller_signals": node.create_publisher(Float64MultiArray, "controller_signals", q),
@@ -50,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
         "eta_hat_rls": node.create_publisher(Float64, "eta_hat_rls", q),
         "clock": node.create_publisher(Clock, "/clock", QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)),
         "diagnostics": node.create_publisher(DiagnosticArray, "/diagnostics", q),
+        "fault_events": node.create_publisher(DiagnosticArray, "fault_events", QoSProfile(
+            depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)),
     }
     if args.wait_subscribers:
         end = time.monotonic() + args.wait_timeout
@@ -67,6 +70,11 @@ def main(argv: list[str] | None = None) -> int:
     k_sig = len(SIGNAL_NAMES)
     sig.layout.dim = [MultiArrayDimension(label=",".join(SIGNAL_NAMES), size=k_sig, stride=k_sig)]
     f = Float64()
+    cmd = JointState(name=[JOINT], effort=[0.0])
+    st = DiagnosticStatus(name=FAULT_STATUS, message="faults in force",
+                          values=[KeyValue(key="eta", value="0"), KeyValue(key="requested_at", value="0")])
+    pubs["fault_events"].publish(DiagnosticArray(header=js.header, status=[st]))
+    counts["fault_events"] += 1
     t_start = time.monotonic()
     for k in range(n):
         t = k * dt
@@ -76,11 +84,15 @@ def main(argv: list[str] | None = None) -> int:
         js.position = [y * t]
         js.velocity = [y * 2 * math.pi / 60.0]
         pubs["joint_states"].publish(js)
-        for name, value in (("applied_voltage", 1.0 + 0.001 * k), ("voltage_command", 1.0 + 0.001 * k),
-                            ("setpoint_rpm", 1200.0), ("eta_hat", 0.5), ("eta_hat_rls", 0.4)):
+        for name, value in (("applied_voltage", 1.0 + 0.001 * k), ("setpoint_rpm", 1200.0), ("eta_hat", 0.5),
+                            ("eta_hat_rls", 0.4)):
             f.data = value
             pubs[name].publish(f)
-        sig.data = [1.0, 1200.0 - y, 0.0, 1.0, 0.0, 0.5, y, 0.0, 1200.0]
+        cmd.header.stamp = stamp
+        cmd.effort = [1.0 + 0.001 * k]
+        pubs["voltage_command"].publish(cmd)
+        t_s = stamp.sec + stamp.nanosec * 1e-9
+        sig.data = [1.0, 1200.0 - y, 0.0, 1.0, 0.0, 0.5, y, 0.0, 1200.0, 1200.0 - y, 1.0, t_s, dt, 0.0]
         pubs["controller_signals"].publish(sig)
         pubs["fault_detected"].publish(Bool(data=t > 1.0))
         c = Clock()
@@ -91,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
             pubs["diagnostics"].publish(DiagnosticArray(header=js.header, status=[st]))
             counts["diagnostics"] += 1
         for name in counts:
-            if name != "diagnostics":
+            if name not in ("diagnostics", "fault_events"):
                 counts[name] += 1
         delay = t_start + (k + 1) * dt - time.monotonic()
         if delay > 0:

@@ -4,26 +4,31 @@ from __future__ import annotations
 
 from typing import Any
 
-from servo_fts.bag.errors import BagError
+from servo_fts.bagfile.errors import BagError
 
-# Absolute names as they appear in a bag (the nodes use relative names in the default namespace).
+# Absolute names as they appear in a bag (the nodes use relative names in the default namespace),
+# with the type each has now. The recorder records the type a publisher offers (older nodes sent
+# voltage_command as std_msgs/Float64; the readers accept both).
 TOPICS: dict[str, str] = {
     "/joint_states": "sensor_msgs/msg/JointState",
     "/applied_voltage": "std_msgs/msg/Float64",
-    "/voltage_command": "std_msgs/msg/Float64",
+    "/voltage_command": "sensor_msgs/msg/JointState",
     "/setpoint_rpm": "std_msgs/msg/Float64",
     "/eta_hat": "std_msgs/msg/Float64",
     "/controller_signals": "std_msgs/msg/Float64MultiArray",
     "/fault_detected": "std_msgs/msg/Bool",
     "/eta_hat_rls": "std_msgs/msg/Float64",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "/fault_events": "diagnostic_msgs/msg/DiagnosticArray",
     "/parameter_events": "rcl_interfaces/msg/ParameterEvent",
     "/clock": "rosgraph_msgs/msg/Clock",
 }
 DEFAULT_TOPICS: tuple[str, ...] = tuple(TOPICS)
 # The topics whose presence makes a bag "ours" (analysis needs at least the loop's signals).
 CORE_TOPICS: tuple[str, ...] = ("/joint_states", "/controller_signals", "/voltage_command", "/setpoint_rpm")
-SIGNAL_NAMES: tuple[str, ...] = ("u", "s", "s_dot", "u_eq", "u_sw", "eta_hat", "x1", "x2", "r")
+SIGNAL_NAMES: tuple[str, ...] = ("u", "s", "s_dot", "u_eq", "u_sw", "eta_hat", "x1", "x2", "r", "sigma",
+                                  "eta_valid", "t_sample", "dt", "supervisor")
+FAULT_STATUS = "servo_fts: fault"  # the status name of a /fault_events message
 JOINT = "pms_motor"
 
 # rmw "infinite" duration as rosbag2 (metadata version 9) writes it.
@@ -75,6 +80,8 @@ def default_offered_qos(topic: str) -> dict[str, Any]:
         return qos_dict(depth=1, reliability="best_effort")
     if topic == "/parameter_events":
         return qos_dict(depth=1000)
+    if topic == "/fault_events":
+        return qos_dict(depth=100, durability="transient_local")
     return qos_dict()
 
 

@@ -4,7 +4,8 @@ CDR (XCDR1, little endian, as rmw_fastrtps writes): a 4-byte encapsulation heade
 fields, each aligned to its size relative to the end of that header. When every message of a
 topic has the same layout (same size, same names/labels), each numeric field is at a fixed
 offset, and decoding a column is a single gather. Messages of a different layout (or big-endian)
-fall back to a per-message decode.
+fall back to a per-message decode. bench/bench_bag.py measures this against rosbags' deserializer
+(the reason it is kept), and test/bag_check.py compares both on every bag the tests write.
 """
 
 from __future__ import annotations
@@ -14,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from servo_fts.bag.errors import BagError
-from servo_fts.bag.reader import RawSeries
+from servo_fts.bagfile.errors import BagError
+from servo_fts.bagfile.reader import RawSeries
 
 
 class _Cdr:
@@ -124,7 +125,7 @@ def _joint_layout(data: bytes, joint: str) -> tuple[float, dict[str, tuple[int, 
     fields = {}
     for name in ("position", "velocity", "effort"):
         off, n = c.f64seq()
-        fields[name] = (off + 8 * j, n)
+        fields[name] = (off + 8 * j, n if n > j else 0)  # a field shorter than the name list: empty
     return sec + nsec * 1e-9, fields, j
 
 
@@ -210,10 +211,7 @@ def clock(series: RawSeries) -> np.ndarray:
 
 
 def deserialize_all(series: RawSeries) -> list:
-    """Any type, as rclpy message objects (slow path; rclpy needs no DDS for this)."""
-    from rclpy.serialization import deserialize_message
+    """Any type, as rosbags message objects (the slow path)."""
+    from servo_fts.bagfile.msgdefs import deserialize
 
-    from servo_fts.bag.msgdefs import msg_class
-
-    cls = msg_class(series.type)
-    return [deserialize_message(series.payload(i), cls) for i in range(len(series))]
+    return [deserialize(series.payload(i), series.type) for i in range(len(series))]

@@ -2,11 +2,16 @@
 
     record [-o BAG] [--topics joint_states,voltage_command,...] [--duration S] [--overwrite]
 
-Subscriptions are raw (serialized CDR bytes; nothing is deserialised). A dedicated thread waits
+A topic is subscribed once a publisher of it appears, with the type and QoS it offers
+(reliability, durability: the transient_local history of /fault_events is recorded too), as
+`ros2 bag record` does. Subscriptions are raw (serialized CDR bytes; nothing is deserialised). A dedicated thread waits
 on all of them and drains each ready one completely (rcl take, no executor overhead per message),
 with the rmw's received/source timestamps as log/publish time; a writer thread, fed through a
 queue, writes to disk, so a slow disk never blocks the subscriptions. The subscription queues
 are deep (KEEP_LAST 10000 per topic) and RELIABLE where the publisher offers it.
+
+A write that fails (a full disk) stops the recording at once with an error naming the cause; the
+chunks already on disk stay there for `reindex`.
 
 At start the recorder stores the experiment configuration in the bag (MCAP metadata record
 "servo_fts.experiment" and metadata.yaml custom_data): servo_fts version, topics, and the
@@ -19,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import os
 import platform
 import queue
 import struct
@@ -30,14 +36,13 @@ from pathlib import Path
 from typing import Any
 
 import servo_fts
-from servo_fts.bag import topics as tps
-from servo_fts.bag.errors import BagError, cli
-from servo_fts.bag.msgdefs import msg_class
-from servo_fts.bag.writer import DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_INTERVAL, BagWriter
+from servo_fts.bagfile.errors import BagError, cli
+from servo_fts.bagfile.writer import DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_INTERVAL, BagWriter
+from servo_fts.rostools import topics as tps
+from servo_fts.rostools.rosutil import msg_class
 
 SUB_DEPTH = 10000
 PARAM_NODES = ("/controller", "/driver", "/eta_monitor")
-DEFERRED = ("/clock",)
 _STOP = object()
 
 
@@ -65,7 +70,7 @@ def base_experiment(topics: list[str], extra: dict[str, Any] | None = None) -> d
 
 def fetch_parameters(node: Any, executor: Any, nodes: tuple[str, ...] = PARAM_NODES,
                      timeout: float = 1.5) -> dict[str, Any]:
-    from servo_fts.bag.rosutil import ParamClient
+    from servo_fts.rostools.rosutil import ParamClient
 
     pc = ParamClient(node, executor)
     out = {}
@@ -104,39 +109,44 @@ class Recorder:
         # Latest joint_states header stamp (ns; sim time in lock-step) and count: the experiment's clock.
         self.last_stamp_ns = -1
         self.js_count = 0
-        self.diagnostics_raw: list[bytes] = []  # the first /diagnostics messages (experiment readiness)
+        # The first /diagnostics messages with their receive time (experiment readiness).
+        self.diagnostics_raw: list[tuple[float, bytes]] = []
+        self.types: dict[str, str] = {}  # topic -> the type its publishers offer (recorded as such)
+        self.offered: dict[str, list[dict[str, Any]]] = {}
+        self.subscribed_at = 0.0  # monotonic time the last subscription was created
 
     # -- setup -----------------------------------------------------------------------------
-    def _qos(self, topic: str) -> Any:
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-        infos = self.node.get_publishers_info_by_topic(topic)
-        # Reliable unless a publisher offers only best effort (a reliable reader would not match it).
-        best_effort = (topic in DEFERRED and not infos) or any(
-            i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos)
-        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=SUB_DEPTH,
-                          reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE)
-
-    def offered_qos(self, topic: str) -> list[dict[str, Any]]:
-        infos = self.node.get_publishers_info_by_topic(topic)
-        if not infos:
-            return [tps.default_offered_qos(topic)]
-        return [tps.qos_profile_to_dict(i.qos_profile) for i in infos]
-
     def _subscribe(self, t: str) -> Any:
-        return self.node.create_subscription(msg_class(tps.TOPICS[t]), t, lambda _m: None, self._qos(t), raw=True)
+        """A raw subscription to `t` with the type and QoS its publishers offer; None while it has none."""
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        infos = self.node.get_publishers_info_by_topic(t)
+        if not infos:
+            return None
+        # A reliable reader would not match a best-effort writer, nor a transient_local reader a
+        # volatile one: ask for the weakest of what is offered.
+        best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos)
+        volatile = any(i.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=SUB_DEPTH,
+                         reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE if volatile else DurabilityPolicy.TRANSIENT_LOCAL)
+        self.types[t] = infos[0].topic_type
+        self.offered[t] = [tps.qos_profile_to_dict(i.qos_profile) for i in infos]
+        return self.node.create_subscription(msg_class(self.types[t]), t, lambda _m: None, qos, raw=True)
 
     def start(self) -> None:
-        for t in self.topics:
-            # /clock is offered best-effort by rclcpp nodes but reliable by ours: with no publisher
-            # to look at yet, subscribe once one appears, with its QoS (the take loop polls).
-            deferred = t in DEFERRED and not self.node.get_publishers_info_by_topic(t)
-            self._subs.append(None if deferred else self._subscribe(t))
+        self._subs = [self._subscribe(t) for t in self.topics]
+        self.subscribed_at = time.monotonic()
         self._t0 = time.monotonic()
         self._write_thread = threading.Thread(target=self._write_loop, name="bag-writer", daemon=True)
         self._take_thread = threading.Thread(target=self._take_loop, name="bag-take", daemon=True)
         self._write_thread.start()
         self._take_thread.start()
+
+    @property
+    def failed(self) -> BaseException | None:
+        """The error that stopped the recording (a failed write), or None while it runs."""
+        return self._error
 
     def wait_matched(self, topics: list[str] | None = None, timeout: float = 5.0) -> bool:
         """Until every topic in `topics` has at least one publisher matched (or timeout)."""
@@ -189,14 +199,17 @@ class Recorder:
                 elif not stopping:
                     time.sleep(0.05)
                 got = 0
+                if self._error is not None:
+                    break  # the writer failed: nothing more can be stored
                 if None in self._subs and not stopping and time.monotonic() >= next_poll:
                     next_poll = time.monotonic() + 0.1
                     added = False
                     for i, sub in enumerate(self._subs):
-                        if sub is None and self.node.get_publishers_info_by_topic(self.topics[i]):
+                        if sub is None:
                             self._subs[i] = self._subscribe(self.topics[i])
-                            added = True
+                            added = added or self._subs[i] is not None
                     if added:
+                        self.subscribed_at = time.monotonic()
                         handles, types, slot, ws = entities()
                 for j, h in enumerate(handles):
                     i = slot[j]
@@ -207,14 +220,15 @@ class Recorder:
                                 break
                             if not seen[i]:
                                 seen[i] = True
-                                put(("topic", i, self.offered_qos(self.topics[i])))
+                                t = self.topics[i]
+                                put(("topic", i, self.types[t], self.offered[t]))
                             info = r[1]
                             put((i, info["received_timestamp"], info["source_timestamp"],
                                  info.get("publication_sequence_number", 0), r[0]))
                             received[i] += 1
                             got += 1
                             if i == diag and len(diag_raw) < 200:
-                                diag_raw.append(r[0])
+                                diag_raw.append((time.monotonic(), r[0]))
                             if i == js:
                                 sec, nsec = stamp(r[0], 4)
                                 self.last_stamp_ns = sec * 1_000_000_000 + nsec
@@ -242,8 +256,8 @@ class Recorder:
                 if item is _STOP:
                     break
                 if item[0] == "topic":
-                    _, i, qos = item
-                    channels[i] = w.add_topic(self.topics[i], tps.TOPICS[self.topics[i]], qos)
+                    _, i, typename, qos = item
+                    channels[i] = w.add_topic(self.topics[i], typename, qos)
                     continue
                 i, recv, src, seq, data = item
                 w.write(channels[i], recv, data, src, seq)
@@ -252,7 +266,7 @@ class Recorder:
                     w.flush_due()
                     self.stats.max_queue = max(self.stats.max_queue, self._q.qsize())
         except BaseException as exc:
-            self._error = exc
+            self._error = exc  # the take thread sees it and stops; the caller reports it at once
         finally:
             self.stats.written = written
             self.stats.writer_cpu_s = time.thread_time() - t_cpu
@@ -263,30 +277,56 @@ class Recorder:
         self.writer.events = events
 
     def stop(self) -> RecordStats:
-        """Take everything still queued in the subscriptions, finish the bag, return statistics."""
+        """Take everything still queued in the subscriptions, finish the bag, return statistics.
+
+        After a failed write the file is left as it is (its complete chunks are on disk, for
+        `reindex`) and BagError says what happened."""
         self._stop.set()
         if self._take_thread is not None:
             self._take_thread.join()
         if self._write_thread is not None:
             self._write_thread.join()
         self.stats.wall_s = time.monotonic() - self._t0
-        self.writer.close()
+        try:
+            if self._error is None:
+                self.writer.close()
+            else:
+                self.writer.abandon()
+        except OSError as exc:
+            self._error = exc
         for s in self._subs:
             if s is not None:
                 self.node.destroy_subscription(s)
         self.node.destroy_node()
         if self._error is not None:
-            raise BagError(f"recording failed: {self._error}") from self._error
+            raise BagError(self.failure_message()) from None
         return self.stats
+
+    def failure_message(self) -> str:
+        exc = self._error
+        what = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        return (f"writing {self.path} failed ({what}); recording stopped after {self.stats.written} messages. "
+                f"Free space, then run `reindex {self.path}` to recover what reached the disk")
 
 
 def default_output() -> str:
     return "servo_fts_" + _dt.datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
 
 
+def _check_writable(path: str, what: str) -> None:
+    """Fail now, not after the recording, when `path` cannot be written."""
+    parent = Path(path).resolve().parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise BagError(f"{what} {path}: directory {parent} does not exist or is not writable")
+
+
 @cli("record")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="record", description="Record servo_fts topics to a rosbag2 MCAP bag.")
+    from servo_fts.rostools.rosutil import init_ros, shutdown_ros, split_ros_args, stop_event_on_signals
+
+    own, ros_argv = split_ros_args(argv)
+    ap = argparse.ArgumentParser(prog="record", description="Record servo_fts topics to a rosbag2 MCAP bag.",
+                                 epilog="ROS options go after --ros-args (e.g. --ros-args -r __ns:=/rig)")
     ap.add_argument("-o", "--output", default=None, help="bag directory to create (default servo_fts_<date>)")
     ap.add_argument("--topics", nargs="*", default=None,
                     help=f"topics to record (default all: {', '.join(t.lstrip('/') for t in tps.DEFAULT_TOPICS)})")
@@ -300,22 +340,24 @@ def main(argv: list[str] | None = None) -> int:
                     help="wait (up to --wait-timeout s) for publishers on these topics before the clock starts")
     ap.add_argument("--wait-timeout", type=float, default=10.0)
     ap.add_argument("--stats-json", default=None, help="write recording statistics (counts, CPU) to this file")
-    args, ros_args = ap.parse_known_args(argv)
-    if args.duration is not None and not args.duration > 0:
+    args = ap.parse_args(own)
+    if args.duration is not None and not (0 < args.duration < 1e7):
         raise BagError("--duration must be a positive number of seconds")
     if args.chunk_size < 1024:
         raise BagError("--chunk-size must be at least 1024 bytes")
+    if not 0 < args.flush_interval <= 3600:
+        raise BagError("--flush-interval must be in (0, 3600] s")
     topics = tps.select(args.topics)
     wait_for = tps.select(args.wait_for) if args.wait_for else []
-    from servo_fts.bag.writer import prepare_output
+    if args.stats_json is not None:
+        _check_writable(args.stats_json, "--stats-json")
+    from servo_fts.bagfile.writer import prepare_output
 
-    out = args.output or default_output()
+    out = args.output if args.output is not None else default_output()
     prepare_output(out, args.overwrite)  # fail fast before starting ROS; the writer re-creates it
     Path(out).rmdir()
-    from servo_fts.bag.rosutil import init_ros, shutdown_ros, stop_event_on_signals
-
     stop = stop_event_on_signals()
-    init_ros(ros_args)
+    init_ros(ros_argv)
     try:
         extra: dict[str, Any] = {}
         if not args.no_params:
@@ -337,9 +379,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"record: warning: no publisher on some of {wait_for} after {args.wait_timeout} s", file=sys.stderr)
         print(f"record: recording {len(topics)} topics to {rec.path}", file=sys.stderr, flush=True)
         end = None if args.duration is None else time.monotonic() + args.duration
-        while not stop.is_set() and (end is None or time.monotonic() < end):
+        while not stop.is_set() and rec.failed is None and (end is None or time.monotonic() < end):
             stop.wait(0.05 if end is None else max(0.0, min(0.05, end - time.monotonic())))
-        stats = rec.stop()
+        if rec.failed is not None:
+            print(f"record: error: {rec.failure_message()}", file=sys.stderr, flush=True)
+        try:
+            stats = rec.stop()
+        except BagError:
+            return 1 if rec.failed is not None else 2
         if args.stats_json:
             import dataclasses
             import json

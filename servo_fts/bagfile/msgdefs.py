@@ -1,0 +1,54 @@
+"""Message definitions and type hashes of ROS 2 Jazzy types, from the rosbags typestore.
+
+`full_definition` is the ros2msg schema text an MCAP channel carries (the type's fields, then each
+dependency as an 80 '=' line, `MSG: pkg/Type` and its fields), `type_hash` its RIHS01 hash.
+"""
+
+from __future__ import annotations
+
+import functools
+import struct
+from typing import Any
+
+from servo_fts.bagfile.errors import BagError
+
+
+@functools.cache
+def typestore() -> Any:
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def _known(typename: str) -> str:
+    if typename not in typestore().fielddefs:
+        raise BagError(f"message type {typename!r} is not a ROS 2 Jazzy type known to rosbags")
+    return typename
+
+
+@functools.cache
+def full_definition(typename: str) -> str:
+    """The complete ros2msg schema text of `typename` (e.g. 'sensor_msgs/msg/JointState')."""
+    return str(typestore().generate_msgdef(_known(typename), ros_version=2)[0])
+
+
+@functools.cache
+def type_hash(typename: str) -> str:
+    """RIHS01_... of the type (as rosidl generates it)."""
+    return str(typestore().hash_rihs01(_known(typename)))
+
+
+def deserialize(data: bytes | memoryview, typename: str) -> Any:
+    """A CDR message as a rosbags message object (field names as in the .msg).
+
+    Trailing padding is accepted (rmw serialization may leave up to 8 bytes after the message)."""
+    ts = typestore()
+    raw = bytes(data)
+    try:
+        if len(raw) < 4 or raw[:2] not in (b"\x00\x00", b"\x00\x01"):
+            raise ValueError("not CDR")
+        msgdef = ts.get_msgdef(_known(typename))
+        fn = msgdef.deserialize_cdr_le if raw[1] == 1 else msgdef.deserialize_cdr_be
+        return fn(raw[4:], 0, msgdef.cls, ts)[0]
+    except (ValueError, IndexError, KeyError, UnicodeDecodeError, AssertionError, struct.error) as exc:
+        raise BagError(f"a {typename} message in the bag cannot be decoded: {exc.__class__.__name__}") from None

@@ -1,0 +1,296 @@
+"""`experiment`: run one scripted experiment against the nodes and record it.
+
+    experiment --scenario exp.yaml -o out/run1            # against running nodes
+    experiment --law adftsmc2 --setpoint 1200 --eta 0.8 --eta-at 1.0 --duration 3 --launch -o out/run1
+
+The description is an `ExperimentSpec` (servo_fts.experiments.spec): a `Scenario` plus how to run
+it (`lockstep`, `gain_set`).
+
+1. against running nodes: law, gains, u_limit and the initial set point are set on /controller,
+   the initial faults on /driver, through their set_parameters services (as `ros2 param set`);
+   with --launch: driver, controller and eta_monitor are started here (servo_fts.experiments.launch)
+   with those parameters (and lock-step, seed, rate), so the run starts at sample 0 like `simulate`.
+2. the in-process recorder subscribes to every topic (/fault_events included); the run waits until
+   joint_states flows.
+3. the time origin t0 is the stamp of a joint_states sample: the one the initial set point took
+   effect on (0 with --launch in lock-step). Set-point events are published on setpoint_rpm when
+   the stamps pass t0 + t (ramps in 10 ms steps); each fault event is sent ahead as fault.*
+   parameters of /driver with `fault.at = t0 + t` on that same stamp time base, so the driver
+   applies it on its sample whatever the load (lock-step, real time and the rig alike). The driver
+   publishes what it applied, and when, on /fault_events: that record, not this plan, is what
+   `analyze` evaluates. What the runner sent is stored too (metadata "servo_fts.events").
+4. at t0 + duration the recording stops (and launched nodes are stopped).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from servo_fts.bagfile.errors import BagError
+from servo_fts.core.scenario import Scenario
+from servo_fts.experiments.spec import ExperimentSpec, controller_params, driver_params, fault_params, spec_to_dict
+from servo_fts.rostools import topics as tps
+
+READY_TIMEOUT = 20.0
+
+
+def _control_qos() -> Any:
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _diag_senders(rec: Any) -> set[str]:
+    """The servo_fts nodes the recorder has received /diagnostics from since its last subscription.
+
+    A writer only sends once its own participant has discovered the reader; a node's /diagnostics
+    arriving after every subscription of the recorder existed shows that for that node."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+
+    out = set()
+    for t_recv, raw in list(rec.diagnostics_raw):
+        if t_recv < rec.subscribed_at:
+            continue
+        for st in deserialize_message(raw, DiagnosticArray).status:
+            out.add(st.name.split(":")[-1].strip())
+    return out
+
+
+def first_sample(sc: Scenario) -> Any:
+    """The driver's first joint_states in lock-step (t = 0): its seeded sim backend's first reading."""
+    from sensor_msgs.msg import JointState
+
+    from servo_fts.backends import SimBackend
+
+    s = SimBackend(sc.plant, sc.sensor, dt=sc.dt, seed=sc.seed, faults=sc.faults.state_at(0.0)).read()
+    js = JointState(name=[tps.JOINT], position=[float(s.position)], velocity=[float(s.velocity)], effort=[])
+    js.header.stamp.sec, js.header.stamp.nanosec = 0, 0
+    return js
+
+
+# -- running one ------------------------------------------------------------------------------
+@dataclasses.dataclass
+class RunResult:
+    bag: Path
+    events: dict[str, Any]
+    stats: Any
+
+
+def _timeline(sc: Scenario) -> list[tuple[float, str, Any]]:
+    """(t, kind, payload) sorted: 'ref' (value) and 'fault' ({param: value}) changes after t = 0."""
+    out: list[tuple[float, str, Any]] = []
+    for ev in sc.reference.events:
+        if ev.t == 0.0 and ev.ramp_s == 0.0:
+            continue
+        if ev.ramp_s > 0:
+            n = max(1, math.ceil(ev.ramp_s / 0.01))
+            for i in range(n + 1):
+                t = ev.t + ev.ramp_s * i / n
+                out.append((t, "ref", None))
+        else:
+            out.append((ev.t, "ref", None))
+    for ev in sc.faults.events:
+        if ev.ramp_s > 0:
+            n = max(1, math.ceil(ev.ramp_s / 0.01))
+            times = [ev.t + ev.ramp_s * i / n for i in range(n + 1)]
+        else:
+            times = [ev.t]
+        for t in times:
+            out.append((t, "fault", None))
+    out.sort(key=lambda x: x[0])
+    return out
+
+
+def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = False, overwrite: bool = False,
+                   topics: list[str] | None = None, log_dir: str | Path | None = None,
+                   with_eta_monitor: bool = True, quiet: bool = False) -> RunResult:
+    """Run `spec` (rclpy must not be initialised by the caller: this owns the context)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from servo_fts.experiments.launch import Launcher, wait_until
+    from servo_fts.rostools.record import Recorder, base_experiment, fetch_parameters
+    from servo_fts.rostools.rosutil import ParamClient, init_ros, shutdown_ros
+
+    sc = spec.scenario
+    topic_list = tps.select(topics)
+    if "/joint_states" not in topic_list:
+        raise BagError("an experiment needs joint_states among the recorded topics (it is the run's clock)")
+    from servo_fts.bagfile.writer import prepare_output
+
+    prepare_output(out, overwrite)  # fail before starting anything
+    Path(out).rmdir()
+    init_ros()
+    launcher = Launcher(log_dir or (Path(out).parent / f".{Path(out).name}_logs")) if launch else None
+    rec: Recorder | None = None
+    node = rclpy.create_node("servo_fts_experiment", start_parameter_services=False)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    pc = ParamClient(node, ex)
+    events: dict[str, Any] = {"applied": []}
+    restore: dict[str, Any] | None = None  # running nodes: the driver's fault.* as found, put back after
+    setpoint_pub = None
+    try:
+        setpoint_pub = node.create_publisher(Float64, "setpoint_rpm", 10)
+        exp = base_experiment(topic_list, {"recorded_by": "servo_fts experiment", "experiment": spec_to_dict(spec),
+                                           "launched_nodes": launch})
+        if launch:
+            # Recorder first; then the nodes. In lock-step the driver is told not to re-publish its
+            # first sample for 10 s, so the loop cannot start before everything is matched: this
+            # process then sends that first sample itself (the seeded sim backend makes it exactly the
+            # driver's) and sample 0 of every topic is recorded, like sample 0 of `simulate`.
+            rec = Recorder(out, topic_list, overwrite=overwrite, experiment=exp)
+            rec.start()
+            dparams = driver_params(sc, spec.lockstep)
+            if spec.lockstep:
+                dparams["lockstep_republish_s"] = 10.0
+            launcher.start("driver", dparams)
+            launcher.start("controller", controller_params(sc, with_setpoint=spec.lockstep))
+            if with_eta_monitor:
+                launcher.start("eta_monitor", {"rate_hz": float(sc.rate_hz)})
+            wanted = ["/joint_states", "/applied_voltage", "/controller_signals", "/voltage_command", "/eta_hat"]
+            if spec.lockstep and "/clock" in topic_list:
+                wanted.append("/clock")
+            if with_eta_monitor:
+                wanted += ["/eta_hat_rls", "/fault_detected"]
+            wanted = [t for t in wanted if t in topic_list]
+            if not wait_until(lambda: rec.wait_matched(wanted, 0.05), READY_TIMEOUT, check=launcher.check):
+                raise BagError(f"the launched nodes did not come up within {READY_TIMEOUT} s")
+            # Reader-side matching is not enough: a writer only sends once *its* participant has
+            # discovered the recorder; /diagnostics from a node after the last subscription shows it.
+            senders = {"driver", "controller"} | ({"eta_monitor"} if with_eta_monitor else set())
+            if "/diagnostics" in topic_list and not wait_until(lambda: senders <= _diag_senders(rec),
+                                                               READY_TIMEOUT, check=launcher.check):
+                raise BagError(f"no /diagnostics from {sorted(senders - _diag_senders(rec))} "
+                               f"within {READY_TIMEOUT} s")
+            if spec.lockstep:
+                kick = node.create_publisher(JointState, "joint_states", _control_qos())
+                readers = 2 + (1 if with_eta_monitor else 0)  # controller, recorder, eta_monitor
+                if not wait_until(lambda: kick.get_subscription_count() >= readers, READY_TIMEOUT,
+                                  check=launcher.check):
+                    raise BagError("the controller did not subscribe to joint_states")
+                kick.publish(first_sample(sc))
+                t0_ns = 0
+            if not wait_until(lambda: rec.js_count > 1, READY_TIMEOUT, check=launcher.check):
+                raise BagError(f"no joint_states within {READY_TIMEOUT} s of starting the driver")
+            if not spec.lockstep:
+                setpoint_pub.publish(Float64(data=float(sc.reference.value_at(0.0))))
+                t0_ns = rec.last_stamp_ns
+            events["t0_ns"] = t0_ns
+        else:
+            found = pc.get_all("/driver") or {}
+            restore = {k: found[k] for k in fault_params(sc.faults.initial) if k in found}
+            pc.set("/controller", controller_params(sc, with_setpoint=False))
+            pc.set("/driver", fault_params(sc.faults.initial))
+            exp["parameters"] = fetch_parameters(node, ex)
+            rec = Recorder(out, topic_list, overwrite=overwrite, experiment=exp)
+            rec.start()
+            if not wait_until(lambda: rec.js_count > 10, READY_TIMEOUT):
+                raise BagError(f"joint_states is not flowing (no driver running?) after {READY_TIMEOUT} s")
+            rec.wait_matched(["/controller_signals"], 2.0)
+            setpoint_pub.publish(Float64(data=float(sc.reference.value_at(0.0))))
+            t0_ns = rec.last_stamp_ns
+            events["t0_ns"] = t0_ns
+        events["mode"] = "lockstep" if spec.lockstep else "realtime"
+        timeline = _timeline(sc)
+        end_ns = t0_ns + round(sc.duration * 1e9)
+        k = 0
+        last = fault_params(sc.faults.initial)
+        prev_fault_t = 0.0  # the next fault is sent (ahead, with fault.at) once the previous one is due
+        while True:
+            now = rec.last_stamp_ns
+            if now >= end_ns:
+                break
+            t_rel = (now - t0_ns) * 1e-9
+            # Set points (a topic) go out when their time has come; a fault goes out ahead with
+            # fault.at on the joint_states stamp time base, so the driver applies it on its sample.
+            while k < len(timeline) and (
+                    prev_fault_t if timeline[k][1] == "fault" else timeline[k][0]) <= t_rel + 1e-12:
+                t_ev, kind, _ = timeline[k]
+                if kind == "ref":
+                    value = sc.reference.value_at(t_ev)
+                    setpoint_pub.publish(Float64(data=float(value)))
+                    events["applied"].append({"t": t_ev, "kind": "setpoint", "value": value,
+                                              "stamp_ns": rec.last_stamp_ns})
+                else:
+                    state = fault_params(sc.faults.state_at(t_ev))
+                    changed = {n: v for n, v in state.items() if not _same(v, last[n])}
+                    before = rec.last_stamp_ns
+                    at = t0_ns * 1e-9 + t_ev
+                    # A time already reached would be refused as past: then "at the next period".
+                    changed = {"fault.at": at if at > before * 1e-9 + sc.dt else 0.0, **changed}
+                    prev_fault_t = t_ev
+                    pc.set("/driver", changed)
+                    last = state
+                    events["applied"].append({"t": t_ev, "kind": "fault", "values": changed,
+                                              "stamp_ns": before, "acked_stamp_ns": rec.last_stamp_ns})
+                k += 1
+            if launcher is not None:
+                launcher.check()
+            if rec.failed is not None:
+                raise BagError(rec.failure_message())
+            time.sleep(0.0005)  # the clock is the recorder's latest joint_states stamp
+        if launcher is not None:
+            launcher.procs["driver"].stop()  # the loop stops here; nothing after it is recorded
+        rec.set_events(events)
+        stats = rec.stop()
+        bag = rec.path
+        rec = None
+        if not quiet:
+            print(f"experiment: recorded {stats.written} messages to {bag}", file=sys.stderr)
+        return RunResult(bag, events, stats)
+    finally:
+        if rec is not None:
+            try:
+                rec.stop()
+            except BagError:
+                pass
+        if launcher is None and setpoint_pub is not None:
+            # Against running nodes (a rig): leave the motor at rest and the faults as found, also
+            # after an error mid-run, rather than at the experiment's last set point and fault.
+            setpoint_pub.publish(Float64(data=0.0))
+            if restore:
+                try:
+                    pc.set("/driver", restore)
+                except BagError as exc:
+                    print(f"experiment: could not restore the driver's faults: {exc}", file=sys.stderr)
+        if launcher is not None:
+            launcher.stop()
+        ex.shutdown()
+        node.destroy_node()
+        shutdown_ros()
+
+
+def _same(a: Any, b: Any) -> bool:
+    return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
+
+
+def run_launched(spec: ExperimentSpec, out: str | Path, attempts: int = 3, **kw: Any) -> RunResult:
+    """`run_experiment(launch=True)`, repeated (up to `attempts`) while the recording missed part
+    of a lock-step loop (joint_states or controller_signals short of one per sample). When every
+    attempt came out incomplete, the last bag is renamed `<out>.incomplete` and BagError raised:
+    an incomplete run is never kept under the name of a good one, nor analysed."""
+    n = spec.scenario.n_steps
+    for i in range(attempts):
+        res = run_experiment(spec, out, launch=True, **{**kw, "overwrite": kw.get("overwrite", False) or i > 0})
+        got = {t: res.stats.received.get(t, 0) for t in ("/joint_states", "/controller_signals")}
+        if all(v >= n for v in got.values()) or not spec.lockstep:
+            return res
+        print(f"experiment: warning: attempt {i + 1} recorded {got} for {n} samples; running it again",
+              file=sys.stderr)
+    bad = Path(out).with_name(Path(out).name + ".incomplete")
+    if bad.exists():
+        import shutil
+
+        shutil.rmtree(bad)
+    Path(out).rename(bad)
+    raise BagError(f"{out}: every one of {attempts} attempts missed samples ({got} of {n}); "
+                   f"the last recording is kept as {bad} and not evaluated")

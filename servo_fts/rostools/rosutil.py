@@ -1,0 +1,173 @@
+"""rclpy helpers shared by record, replay, experiment and the test harness.
+
+* `split_ros_args` / `init_ros`: a tool's own options parsed strictly (a misspelt one is an error),
+  the `--ros-args ...` part handed to rclpy, whose refusal becomes a one-line error.
+* `ParamClient`: parameters of other nodes through their rcl_interfaces services, as `ros2 param`.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any
+
+from servo_fts.bagfile.errors import BagError
+
+
+def split_ros_args(argv: Sequence[str] | None) -> tuple[list[str], list[str]]:
+    """(the tool's own arguments, the full argument list for rclpy.init)."""
+    import sys
+
+    from rclpy.utilities import remove_ros_args
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    try:
+        own = list(remove_ros_args(args=["tool", *args])[1:])
+    except Exception as exc:  # rclpy's UnknownROSArgsError / RCLError (not exported)
+        if type(exc).__name__ not in ("UnknownROSArgsError", "RCLError", "RCLInvalidROSArgsError"):
+            raise
+        raise BagError(f"bad --ros-args: {str(exc).splitlines()[0][:200]}") from None
+    return own, ["tool", *args]
+
+
+def init_ros(args: list[str] | None = None) -> None:
+    """rclpy.init without rclpy's own SIGINT handler (the tools finish their bags themselves)."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    if rclpy.ok():
+        return
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rclpy raises its RCLError (not exported) for bad --ros-args
+        if type(exc).__name__ not in ("UnknownROSArgsError", "RCLError", "RCLInvalidROSArgsError"):
+            raise
+        raise BagError(f"bad --ros-args: {str(exc).splitlines()[0][:200]}") from None
+
+
+def shutdown_ros() -> None:
+    import rclpy
+
+    rclpy.try_shutdown()
+
+
+def stop_event_on_signals() -> threading.Event:
+    """An Event set by SIGINT/SIGTERM (main thread only)."""
+    stop = threading.Event()
+
+    def handler(signum: int, frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return stop
+
+
+class ParamClient:
+    """get/set/describe parameters of remote nodes through their rcl_interfaces services.
+
+    With `executor` the calls spin it until their answer arrives (the caller's thread owns it);
+    without, another thread is spinning the node and the calls only wait."""
+
+    def __init__(self, node: Any, executor: Any = None):
+        self.node = node
+        self.executor = executor
+        self._clients: dict[str, Any] = {}
+
+    def _client(self, remote: str) -> Any:
+        from rclpy.parameter_client import AsyncParameterClient
+
+        if remote not in self._clients:
+            self._clients[remote] = AsyncParameterClient(self.node, remote)
+        return self._clients[remote]
+
+    def _pause(self) -> None:
+        if self.executor is not None:
+            self.executor.spin_once(timeout_sec=0.02)
+        else:
+            time.sleep(0.005)
+
+    def available(self, remote: str, timeout: float = 2.0) -> bool:
+        c = self._client(remote)
+        end = time.monotonic() + timeout
+        while not c.services_are_ready():
+            if time.monotonic() > end:
+                return False
+            self._pause()
+        return True
+
+    def _answer(self, remote: str, what: str, call: Any, timeout: float) -> Any:
+        if not self.available(remote, timeout):
+            raise BagError(f"node {remote} is not running (its parameter services do not answer)")
+        future = call(self._client(remote))
+        end = time.monotonic() + timeout
+        while not future.done():
+            if time.monotonic() > end:
+                raise BagError(f"{remote}: {what} timed out after {timeout} s")
+            self._pause()
+        return future.result()
+
+    def list_names(self, remote: str, timeout: float = 2.0) -> list[str]:
+        return sorted(self._answer(remote, "list_parameters", lambda c: c.list_parameters(), timeout).result.names)
+
+    def get(self, remote: str, names: list[str], timeout: float = 2.0) -> dict[str, Any]:
+        """name -> python value (lists for arrays)."""
+        from rclpy.parameter import parameter_value_to_python
+
+        res = self._answer(remote, "get_parameters", lambda c: c.get_parameters(names), timeout)
+        out = {}
+        for name, value in zip(names, res.values, strict=True):
+            v = parameter_value_to_python(value)
+            out[name] = list(v) if isinstance(v, (list, tuple)) or hasattr(v, "tolist") else v
+        return out
+
+    def get_all(self, remote: str, timeout: float = 2.0) -> dict[str, Any] | None:
+        """Every parameter of `remote`, or None when it does not answer."""
+        try:
+            return self.get(remote, self.list_names(remote, timeout), timeout)
+        except BagError:
+            return None
+
+    def describe(self, remote: str, names: list[str], timeout: float = 2.0) -> dict[str, Any]:
+        """name -> rcl_interfaces/ParameterDescriptor (as `ros2 param describe`)."""
+        res = self._answer(remote, "describe_parameters", lambda c: c.describe_parameters(names), timeout)
+        return {d.name: d for d in res.descriptors}
+
+    def set_results(self, remote: str, values: dict[str, Any], timeout: float = 3.0) -> list[Any]:
+        """One SetParametersResult per parameter (each set on its own, in order)."""
+        params = _params(values)
+        return list(self._answer(remote, "set_parameters", lambda c: c.set_parameters(params), timeout).results)
+
+    def set_atomically(self, remote: str, values: dict[str, Any], timeout: float = 3.0) -> Any:
+        """One SetParametersResult for all: either every value is taken or none."""
+        params = _params(values)
+        return self._answer(remote, "set_parameters_atomically",
+                            lambda c: c.set_parameters_atomically(params), timeout).result
+
+    def set(self, remote: str, values: dict[str, Any], timeout: float = 3.0) -> None:
+        """Set parameters (one request, applied in order); raise BagError naming any refusal."""
+        if not values:
+            return
+        for k, res in zip(values, self.set_results(remote, values, timeout), strict=False):
+            if not res.successful:
+                raise BagError(f"{remote} refused {k}: {res.reason or 'no reason given'}")
+
+
+def _params(values: dict[str, Any]) -> list[Any]:
+    from rclpy.parameter import Parameter
+
+    return [Parameter(k, value=list(v) if isinstance(v, tuple) else v) for k, v in values.items()]
+
+
+def msg_class(typename: str) -> Any:
+    """The rclpy message class of `typename` ('pkg/msg/Type')."""
+    import importlib
+
+    pkg, _, name = typename.rpartition("/")
+    pkg = pkg.split("/")[0]
+    try:
+        return getattr(importlib.import_module(f"{pkg}.msg"), name)
+    except (ImportError, AttributeError, ValueError):
+        raise BagError(f"message type {typename} is not available in Python") from None

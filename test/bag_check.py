@@ -1,0 +1,84 @@
+"""The columnar reader against rosbags: every bag the tests write is decoded both ways and compared.
+
+`assert_same_as_rosbags(bag)`: for every topic, our scan has rosbags' message count, log times and
+payloads; for the types our numpy decoder handles (Float64, Bool, JointState, Float64MultiArray,
+Clock) every decoded value equals what rosbags' own deserializer gives.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from servo_fts.bagfile import cdr
+from servo_fts.bagfile.reader import BagReader
+
+
+def _nan_where_empty(seqs: list, joint: str, names: list[list[str]]) -> np.ndarray:
+    out = []
+    for seq, nm in zip(seqs, names, strict=True):
+        j = nm.index(joint) if joint in nm else 0
+        out.append(float(seq[j]) if len(seq) > j else np.nan)
+    return np.array(out, dtype=float)
+
+
+def _deserialize(raw: bytes, typename: str) -> object:
+    """rosbags' CDR deserializer, without its check against trailing bytes: rclpy's
+    serialize_message (what the tests write with) leaves up to 8 bytes of padding after a message."""
+    from servo_fts.bagfile.msgdefs import typestore
+
+    ts = typestore()
+    msgdef = ts.get_msgdef(typename)
+    fn = msgdef.deserialize_cdr_le if raw[1] == 1 else msgdef.deserialize_cdr_be
+    msg, pos = fn(raw[4:], 0, msgdef.cls, ts)
+    assert 4 + pos <= len(raw) <= 4 + pos + 8, (typename, len(raw), pos)
+    return msg
+
+
+def assert_same_as_rosbags(bag: Path) -> int:
+    """Compare; returns the number of messages compared."""
+    from rosbags.highlevel import AnyReader
+
+    theirs: dict[str, list] = {}
+    times: dict[str, list[int]] = {}
+    raws: dict[str, list[bytes]] = {}
+    with AnyReader([Path(bag)]) as ar:
+        for conn, t, raw in ar.messages():
+            theirs.setdefault(conn.topic, []).append(_deserialize(bytes(raw), conn.msgtype))
+            times.setdefault(conn.topic, []).append(t)
+            raws.setdefault(conn.topic, []).append(bytes(raw))
+    with BagReader(bag) as r:
+        series = r.scan()
+    assert set(series) >= set(theirs), (sorted(series), sorted(theirs))
+    n = 0
+    for topic, s in series.items():
+        msgs = theirs.get(topic, [])
+        assert len(s) == len(msgs), topic
+        order = np.argsort(np.asarray(times.get(topic, []), dtype=np.int64), kind="stable")
+        msgs = [msgs[i] for i in order]
+        np.testing.assert_array_equal(s.log_ns, np.asarray(times.get(topic, []), dtype=np.int64)[order])
+        assert [s.payload(i) for i in range(len(s))] == [raws[topic][i] for i in order], topic
+        n += len(s)
+        if not msgs:
+            continue
+        if s.type == "std_msgs/msg/Float64":
+            np.testing.assert_array_equal(cdr.float64(s), [m.data for m in msgs])
+        elif s.type == "std_msgs/msg/Bool":
+            np.testing.assert_array_equal(cdr.boolean(s), [bool(m.data) for m in msgs])
+        elif s.type == "rosgraph_msgs/msg/Clock":
+            np.testing.assert_array_equal(cdr.clock(s), [m.clock.sec + m.clock.nanosec * 1e-9 for m in msgs])
+        elif s.type == "sensor_msgs/msg/JointState":
+            js = cdr.joint_states(s)
+            names = [list(m.name) for m in msgs]
+            np.testing.assert_array_equal(js.stamp, [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs])
+            for field in ("position", "velocity", "effort"):
+                np.testing.assert_array_equal(getattr(js, field),
+                                              _nan_where_empty([getattr(m, field) for m in msgs], "pms_motor", names))
+        elif s.type == "std_msgs/msg/Float64MultiArray":
+            labels, data = cdr.multiarray(s)
+            assert labels == [x.strip() for x in msgs[0].layout.dim[0].label.split(",")]
+            k = data.shape[1]
+            want = np.array([list(m.data[:k]) + [np.nan] * (k - len(m.data[:k])) for m in msgs], dtype=float)
+            np.testing.assert_array_equal(data, want)
+    return n
