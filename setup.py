@@ -26,6 +26,7 @@ setup(
             "simulate = servo_fts.cli.simulate:main",
             "campaign = servo_fts.cli.campaign:main",
             "identify = servo_fts.cli.identify:main",
+            "tune = servo_fts.cli.tune:main",
             # ROS 2 nodes
             "driver = servo_fts.nodes.driver:main",
             "controller = servo_fts.nodes.controller:main",

@@ -1,0 +1,54 @@
+"""Plant parameters from a file or the command line, for the tools that take "a plant".
+
+A plant file is what `identify --out` writes ({plant: {J_t: ..., d_k: ...}, fit: {...}}) or a
+flat mapping of `PMSParams` fields; fields it omits keep their defaults. `NAME=VALUE` overrides
+(`--plant-param J_t=6.9e-4`) apply on top. Errors name the field (plant.J_t: ...).
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields, replace
+from pathlib import Path
+from typing import Any
+
+from servo_fts.core.plant import PMSParams
+from servo_fts.core.rosyaml import read_yaml_bounded
+
+PLANT_FIELDS = tuple(f.name for f in fields(PMSParams))
+
+
+def plant_from_mapping(values: Any, base: PMSParams | None = None, where: str = "plant") -> PMSParams:
+    if not isinstance(values, dict):
+        raise ValueError(f"{where}: expected a mapping of plant parameters, got {type(values).__name__}")
+    unknown = sorted(str(k) for k in values if k not in PLANT_FIELDS)
+    if unknown:
+        raise ValueError(f"{where}.{unknown[0]}: unknown plant parameter, expected one of {sorted(PLANT_FIELDS)}")
+    for k, v in values.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ValueError(f"{where}.{k}: expected a number, got {v!r}")
+    try:
+        return replace(base or PMSParams(), **{k: float(v) for k, v in values.items()})
+    except ValueError as exc:
+        raise ValueError(f"{where}.{exc}") from None
+
+
+def read_plant_file(path: str | Path, base: PMSParams | None = None) -> PMSParams:
+    """The plant of an `identify --out` file (its `plant:` section) or of a flat mapping."""
+    doc = read_yaml_bounded(path, "plant file")
+    if isinstance(doc, dict) and "plant" in doc:
+        return plant_from_mapping(doc["plant"], base)
+    return plant_from_mapping(doc if doc is not None else {}, base)
+
+
+def parse_assignments(items: list[str], what: str = "--plant-param") -> dict[str, float]:
+    """["J_t=6.9e-4", ...] -> {"J_t": 6.9e-4}; ValueError naming the bad item."""
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name.strip():
+            raise ValueError(f"{what}: expected NAME=VALUE, got {item!r}")
+        try:
+            out[name.strip()] = float(text)
+        except ValueError:
+            raise ValueError(f"{what} {name.strip()}: expected a number, got {text!r}") from None
+    return out
