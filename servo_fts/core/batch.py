@@ -114,7 +114,8 @@ class _ArrayLevant(LevantDifferentiator):
     ops = ARRAY
 
 
-def _value_specs(base: Scenario) -> dict[str, ParamSpec]:
+def value_specs(base: Scenario) -> dict[str, ParamSpec]:
+    """Every key `BatchSpec.values` takes for this base scenario, with its unit and range."""
     out = dict(_EXTRA_SPECS)
     for name, s in specs_of(PMSParams).items():
         out[f"plant.{name}"] = s
@@ -158,7 +159,7 @@ class BatchSpec:
             raise ValueError(f"ss_window: must be in (0, duration = {self.base.duration} s), got {self.ss_window!r}")
         _base_faults(self.base)
         _base_reference(self.base)
-        specs = _value_specs(self.base)
+        specs = value_specs(self.base)
         cols: dict[str, np.ndarray] = {}
         for key, v in self.values.items():
             if key not in specs:
@@ -258,6 +259,13 @@ def _base_reference(sc: Scenario) -> tuple[float, float, float]:
     return ref.initial, ref.events[0].value, ref.events[0].t
 
 
+def chunk_specs(spec: BatchSpec, chunk_runs: int = 1024) -> list[BatchSpec]:
+    """The chunks `simulate_batch` runs: runs [0, chunk_runs), [chunk_runs, 2 chunk_runs), ..."""
+    if chunk_runs < 1:
+        raise ValueError(f"chunk_runs: expected >= 1, got {chunk_runs!r}")
+    return [spec.subset(a, min(a + chunk_runs, spec.n_runs)) for a in range(0, spec.n_runs, chunk_runs)]
+
+
 def simulate_batch(
     spec: BatchSpec,
     executor: Executor | None = None,
@@ -269,22 +277,20 @@ def simulate_batch(
     depend on the executor, and every run is computed independently of the others in its chunk,
     so the results do not depend on how the work was spread. `progress(n)` is called with the
     number of runs of each finished chunk."""
-    if chunk_runs < 1:
-        raise ValueError(f"chunk_runs: expected >= 1, got {chunk_runs!r}")
-    bounds = [(a, min(a + chunk_runs, spec.n_runs)) for a in range(0, spec.n_runs, chunk_runs)]
-    if executor is None or len(bounds) == 1:
+    chunks = chunk_specs(spec, chunk_runs)
+    if executor is None or len(chunks) == 1:
         parts = []
-        for a, b in bounds:
-            parts.append(_simulate_chunk(spec.subset(a, b)))
+        for c in chunks:
+            parts.append(simulate_chunk(c))
             if progress:
-                progress(b - a)
+                progress(c.n_runs)
         return BatchResult.concat(spec, parts)
-    futures = [executor.submit(_simulate_chunk, spec.subset(a, b)) for a, b in bounds]
+    futures = [executor.submit(simulate_chunk, c) for c in chunks]
     parts = []
-    for (a, b), fut in zip(bounds, futures, strict=True):
+    for c, fut in zip(chunks, futures, strict=True):
         parts.append(fut.result())
         if progress:
-            progress(b - a)
+            progress(c.n_runs)
     return BatchResult.concat(spec, parts)
 
 
@@ -332,7 +338,8 @@ def _noise(seeds: np.ndarray, sigma: np.ndarray, n: int) -> np.ndarray:
     return np.ascontiguousarray(out.T)
 
 
-def _simulate_chunk(spec: BatchSpec) -> BatchResult:
+def simulate_chunk(spec: BatchSpec) -> BatchResult:
+    """All runs of `spec` in one vectorised loop, here (what each worker of `simulate_batch` runs)."""
     sc = spec.base
     N = spec.n_runs
     entry = law_entry(sc.law)

@@ -1,0 +1,49 @@
+"""Where batch chunks run: here, in local worker processes, or on a Dask cluster.
+
+`executor(workers, dask_scheduler)` is a context manager giving a concurrent.futures-style
+executor for `servo_fts.core.batch.simulate_batch` (or None: run in this process):
+
+* ``dask_scheduler`` = "tcp://host:8786" (an existing dask.distributed scheduler): the Dask
+  client's executor; the workers must be able to import servo_fts (the same environment);
+* else ``workers`` > 1: a local process pool of that size; ``workers`` = 1: no pool.
+
+The chunks of a batch do not depend on the executor, so the numbers do not either.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from concurrent.futures import Executor, ProcessPoolExecutor
+from contextlib import contextmanager
+
+
+def default_workers() -> int:
+    return max(1, min(os.cpu_count() or 1, 64))
+
+
+@contextmanager
+def executor(workers: int | None = None, dask_scheduler: str | None = None) -> Iterator[Executor | None]:
+    if dask_scheduler:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise ValueError("--dask-scheduler: dask.distributed is not installed (pip install 'dask[distributed]')"
+                             ) from None
+        try:
+            client = Client(dask_scheduler, timeout=10)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise ValueError(f"--dask-scheduler: cannot reach {dask_scheduler}: {exc}") from None
+        try:
+            yield client.get_executor(pure=False)
+        finally:
+            client.close()
+        return
+    n = default_workers() if workers is None else workers
+    if not 1 <= n <= 64:
+        raise ValueError(f"--workers: must be in 1..64, got {n}")
+    if n == 1:
+        yield None
+        return
+    with ProcessPoolExecutor(max_workers=n) as pool:
+        yield pool
