@@ -14,7 +14,6 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from ros_harness import RosHarness, level, stamp_sec, statuses, values
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
 
 from servo_fts.core.gainsets import load_gain_set
 from servo_fts.core.plant import RPM_PER_RAD_S
@@ -83,13 +82,16 @@ def test_lockstep_driver_takes_exactly_one_command_per_published_sample(tmp_path
         js = h.client.subscribe("/joint_states", JointState, SIGNAL_QOS)
         diag = h.client.subscribe("/diagnostics", DiagnosticArray)
         h.client.wait_for(lambda: len(js) > 0, 30, "the driver's first sample", procs=[drv])
-        pub = h.client.node.create_publisher(Float64, "/voltage_command", 10)
+        pub = h.client.node.create_publisher(JointState, "/voltage_command", 10)
         h.client.wait_for(lambda: pub.get_subscription_count() > 0, 20, "the driver's subscription", procs=[drv])
-        # The driver is stopped while the burst arrives: all of it is queued behind the first command.
+        # The driver is stopped while the burst arrives: all of it is queued behind the first command,
+        # and every command says it answers the same (first) sample.
+        cmd = JointState(name=["pms_motor"], effort=[1.0])
+        cmd.header.stamp = js.messages()[0].header.stamp
         drv.kill(signal.SIGSTOP)
         try:
             for _ in range(burst):
-                pub.publish(Float64(data=1.0))
+                pub.publish(cmd)
             time.sleep(0.2)
         finally:
             drv.kill(signal.SIGCONT)
@@ -100,7 +102,8 @@ def test_lockstep_driver_takes_exactly_one_command_per_published_sample(tmp_path
 
         v = h.client.wait_for(accounted, 10, f"{burst} commands on the driver's diagnostics", procs=[drv])
         print(f"burst of {burst}: steps {v['steps']}, extra_commands {v['extra_commands']}")
-        assert int(v["steps"]) + int(v["extra_commands"]) == burst
-        assert int(v["extra_commands"]) >= 1 and int(v["steps"]) >= 1
+        # Exactly one answer per sample: the first command steps, the rest answer a sample already
+        # answered (their stamp is not the new sample's) and are dropped.
+        assert int(v["steps"]) == 1 and int(v["extra_commands"]) == burst - 1, v
         # Every step published its sample; sim time advanced by exactly the steps taken.
         assert round(max(stamp_sec(m) for m in js.messages()) * 1000) == int(v["steps"])

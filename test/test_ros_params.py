@@ -123,9 +123,13 @@ def test_random_values_are_accepted_exactly_when_the_core_accepts_them(loop, gai
 
 
 def test_params_file_and_installed_executable(tmp_path):
-    """`--params-file config/gains_thesis.yaml` on the installed controller; driver.yaml on the installed driver."""
+    """`--params-file config/gains_thesis.yaml` on the installed controller; driver.yaml on the installed driver.
+
+    The printed gains bang-bang or miss the set point at 1 kHz (docs/gains.md), so the gain check
+    refuses them (test_thesis_gains_are_refused_at_1khz); an expert accepts them explicitly."""
     with RosHarness(tmp_path) as h:
-        c = h.start("controller", ros_args=["--params-file", str(ROOT / "config" / "gains_thesis.yaml")])
+        c = h.start("controller", ros_args=["--params-file", str(ROOT / "config" / "gains_thesis.yaml"),
+                                            "-p", "gain_check:=false"])
         d = h.start("driver", ros_args=["--params-file", str(ROOT / "config" / "driver.yaml")])
         h.client.wait_for(lambda: "controller" in h.client.node.get_node_names()
                           and "driver" in h.client.node.get_node_names(), 20, "nodes", procs=[c, d])
@@ -135,6 +139,15 @@ def test_params_file_and_installed_executable(tmp_path):
         dp = h.client.get_parameters("/driver", ["rate_hz", "fault.sensor_stuck", "fault.component_model"])
         assert dp["rate_hz"] == 1000.0 and math.isnan(dp["fault.sensor_stuck"])
         assert dp["fault.component_model"] == "magnet"
+
+
+def test_thesis_gains_are_refused_at_1khz(tmp_path):
+    with RosHarness(tmp_path) as h:
+        c = h.start("controller", ros_args=["--params-file", str(ROOT / "config" / "gains_thesis.yaml")])
+        rc = c.proc.wait(timeout=60)
+        err = c.output()
+    assert rc == 2 and "adftsmc2: gains refused" in err and "Traceback" not in err, err
+    assert len([ln for ln in err.splitlines() if ln.startswith("error:")]) == 1
 
 
 def test_make_backend_factory_without_ros():

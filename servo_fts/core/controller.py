@@ -84,6 +84,18 @@ class SpeedController:
         self._last_r = 0.0
         self.u_last = 0.0
 
+    def start_from(self, y_rpm: float, u_applied: float, r_rpm: float) -> None:
+        """Start (an activation) from the motor as it is: speed `y_rpm` at rest in its derivative,
+        `u_applied` volts at its input; the law is seeded so that it continues from that voltage."""
+        self.reset()
+        u = self._limit(u_applied) if math.isfinite(u_applied) else 0.0
+        self._diff.reset(y_rpm, 0.0)
+        self.law.handover(u, y_rpm, 0.0, r_rpm)
+        self.u_last = u
+        self._last_r = r_rpm
+        probe = _probe(self.law, y_rpm, 0.0, r_rpm, self.config.dt)
+        self._offset = u - self._limit(probe)
+
     @property
     def name(self) -> str:
         return self.law.name

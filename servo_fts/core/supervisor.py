@@ -37,6 +37,15 @@ from servo_fts.core.controller import ControlOutput, SpeedController
 from servo_fts.core.params import spec, validate_dataclass
 from servo_fts.core.plant import PMSParams
 
+# The variable each law drives to zero: sigma_dot for the PID-surface laws (eq. 3.33, 4.34), whose
+# sigma is an integral surface; sigma (s) for the others.
+DRIVES_SIGMA_DOT = ("pid_sosmc", "adftsmc2")
+
+
+def driven_variable(law: str, s: float, s_dot: float) -> float:
+    """The sliding variable `law` drives to zero, from its (sigma, sigma_dot) outputs."""
+    return s_dot if law in DRIVES_SIGMA_DOT else s
+
 
 class Mode(IntEnum):
     PRIMARY = 0  # the configured law runs
@@ -198,7 +207,8 @@ class SupervisedController:
         out = self.ctrl.step(y_rpm, r_rpm, dt)
         if not out.valid:
             return out
-        changed = self.supervisor.update(t, out.x1, r_rpm, out.u, out.s, self.ctrl.config.u_limit)
+        changed = self.supervisor.update(t, out.x1, r_rpm, out.u, driven_variable(self.ctrl.name, out.s, out.s_dot),
+                                         self.ctrl.config.u_limit)
         if changed == Mode.FALLBACK:
             self.ctrl.switch(self.fallback_law, self.fallback_gains)
         elif changed == Mode.STOPPED:
@@ -230,8 +240,9 @@ def check_gains(law: str, gains: Any, plant: PMSParams, rate_hz: float, u_limit:
     except (ArithmeticError, ValueError) as exc:
         return f"the law's state blew up on the nominal model ({exc})"
     det = LossOfControlDetector(params)
+    driven = res.s_dot if law in DRIVES_SIGMA_DOT else res.s
     for k in range(len(res.t)):
-        v = det.update(res.t[k], res.y[k], r, res.u[k], res.s[k], u_limit)
+        v = det.update(res.t[k], res.y[k], r, res.u[k], driven[k], u_limit)
         if v.lost:
             return f"on the nominal model at {res.t[k]:.2f} s: {v.reason}"
     window = (res.t > 1.3) & (res.t < 1.5)

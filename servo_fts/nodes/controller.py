@@ -1,31 +1,41 @@
-"""The `controller` node: the core SpeedController, one step per received joint_states message.
+"""The `controller` node: the core SpeedController under its loss-of-control supervisor. Managed.
 
-Subscribes joint_states (velocity of the first joint, rad/s -> rpm), setpoint_rpm (Float64, rpm).
-Publishes  voltage_command (Float64, V), eta_hat (Float64), controller_signals
-           (Float64MultiArray, layout.dim[0].label = "u,s,s_dot,u_eq,u_sw,eta_hat,x1,x2,r"),
-           /diagnostics.
+Subscribes joint_states (the "pms_motor" joint: velocity rad/s -> rpm; effort = applied voltage),
+           setpoint_rpm (Float64, rpm).
+Publishes  voltage_command (sensor_msgs/JointState: effort[0] = V, header.stamp = the stamp of the
+           joint_states sample it answers), eta_hat (Float64, 1), controller_signals
+           (Float64MultiArray, fields named in layout.dim[0].label = servo_fts.nodes.msgs.SIGNAL_FIELDS;
+           docs/ros.md gives each signal's equation per law), /diagnostics.
 
-Parameter changes (controller_type, any `<law>.<gain>`, u_limit, handover_tau,
-differentiator.*, setpoint_rpm, feedback_timeout) are gathered in the on-set-parameters
-callback, validated as one whole new configuration by building the core objects from it, and
-swapped in at the top of the next control cycle (never half-applied). A change of law or gains
-goes through `SpeedController.switch`, which seeds the new law from the last applied voltage and
-fades the residual step with handover_tau (bumpless).
+Lifecycle (the ros2_control controller model): configure validates; activate starts bumplessly
+from the current speed and the voltage last applied (joint_states effort); deactivate stops the
+commands (the driver's command_timeout then gives 0 V). `autostart` (default true) does both at
+start. Law and gain switching by parameters works in every state.
 
-Safety: the output is limited to +-u_limit (and non-finite outputs become 0 V); a non-finite
-measurement is rejected by the core (output held); no valid feedback for longer than
-feedback_timeout (steady clock, so it also fires when /clock stops) -> 0 V published from a
-timer and ERROR on /diagnostics; when feedback returns (e.g. a restarted driver) the controller
-resets its state and resumes from 0 V. With use_sim_time (a lock-step driver, which only moves
-the motor on a command) the watchdog reports ERROR but publishes no 0 V of its own: an extra
-command would be an extra plant step. If no 0 V reached the motor meanwhile, a sim-time controller
-resumes without a reset (unless the sample time went backwards: a new driver).
+Parameter changes (controller_type, any `<law>.<gain>`, u_limit, handover_tau, differentiator.*,
+setpoint_rpm, feedback_timeout, fallback_law, ...) are gathered in the on-set-parameters callback,
+validated as one whole new configuration -- including, with gain_check (default), a run of the
+active law on the nominal model at the configured rate that must hold the set point without
+loss of control or bang-bang (servo_fts.core.supervisor.check_gains) -- and swapped in at the top
+of the next cycle (never half-applied), bumplessly.
+
+Each sample, in order (counted, on /diagnostics):
+1. identity: the joint named "pms_motor", as many velocities as names; else ignored.
+2. one source: with more than one publisher on joint_states, or samples whose stamps go back, the
+   feedback is ambiguous: ERROR, 0 V, until there is one source again.
+3. freshness: a sample older than max_sample_age (real time) or a stamp seen before is skipped.
+4. plausibility: |speed| above max_speed_rpm, or a change since the last accepted sample beyond
+   max_step_rpm + max_rate_rpm_s x interval, is held out (the output is held); reacquire_samples
+   consecutive mutually consistent samples are taken as the new level (a sensor bias fault).
+5. the law runs over the measured interval (sample stamps), under the supervisor: loss of control
+   -> the fallback law (default pi), ERROR; the fallback too -> 0 V until a law is chosen again.
+No valid feedback for feedback_timeout (steady clock) -> 0 V published from a timer and ERROR; in
+sim time (lock-step) ERROR only (an extra command would be an extra plant step).
 """
 
 from __future__ import annotations
 
 import math
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -33,6 +43,7 @@ from typing import Any
 
 from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.lifecycle import State, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
@@ -41,13 +52,17 @@ from servo_fts.core.differentiator import DifferentiatorParams
 from servo_fts.core.gainsets import GAIN_SETS, gain_set_path, load_gain_set, read_params_file
 from servo_fts.core.laws import LAW_NAMES, LAWS, make_gains, make_law
 from servo_fts.core.plant import RPM_PER_RAD_S, PMSParams
+from servo_fts.core.supervisor import Mode, SupervisedController, SupervisorParams, check_gains, driven_variable
+from servo_fts.core.timing import AgeStats
 from servo_fts.nodes import msgs
-from servo_fts.nodes.params import NamedRefusalNode, declare, declare_dataclass, descriptor, finite
+from servo_fts.nodes.params import ManagedNode, declare, declare_dataclass, descriptor, finite
 from servo_fts.nodes.runtime import PASS_THROUGH, run_node
 
 U_LIMIT_MAX = 2.5  # V, the PMS input range
 SETPOINT_MAX = 5000.0  # rpm
-RUNTIME_READ_ONLY = ("gain_set", "rate_hz")
+NO_FALLBACK = "none"
+ETA_SETTLE_S = 0.5  # s after a reset / activation / switch before eta_hat counts as an estimate
+SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 
 
 @dataclass(frozen=True)
@@ -59,11 +74,18 @@ class ActiveConfig:
     core: ControllerConfig
     setpoint_rpm: float
     feedback_timeout: float
+    fallback: str | None
+    supervisor: SupervisorParams
     values: dict[str, Any] = field(default_factory=dict, compare=False)  # the parameter values it came from
 
 
-def build_config(values: dict[str, Any], dt: float, plant: PMSParams) -> ActiveConfig:
-    """Validate a complete set of parameter values by constructing the core objects; ValueError names the bad one."""
+def build_config(values: dict[str, Any], dt: float, plant: PMSParams, previous: ActiveConfig | None = None,
+                 gain_check: bool = False) -> ActiveConfig:
+    """Validate a complete set of parameter values by constructing the core objects; ValueError names the bad one.
+
+    With `gain_check`, the active law's gains (when they or the law changed since `previous`) and
+    the fallback law's must hold the nominal model at this rate (servo_fts.core.supervisor.check_gains).
+    """
     law = values["controller_type"]
     if not isinstance(law, str) or law not in LAW_NAMES:
         raise ValueError(f"controller_type: unknown law {law!r}, expected one of {LAW_NAMES}")
@@ -80,6 +102,10 @@ def build_config(values: dict[str, Any], dt: float, plant: PMSParams) -> ActiveC
     timeout = values["feedback_timeout"]
     if not finite(timeout) or timeout <= 0.0:
         raise ValueError(f"feedback_timeout: must be a positive time in s, got {timeout!r}")
+    fallback = values["fallback_law"]
+    if fallback != NO_FALLBACK and fallback not in LAW_NAMES:
+        raise ValueError(f"fallback_law: unknown law {fallback!r}, expected one of {LAW_NAMES} or {NO_FALLBACK!r}")
+    sup = SupervisorParams(**{k[len("supervisor."):]: v for k, v in values.items() if k.startswith("supervisor.")})
     diff = DifferentiatorParams(kind=values["differentiator.kind"], bandwidth=values["differentiator.bandwidth"],
                                 lipschitz=values["differentiator.lipschitz"])
     try:
@@ -87,10 +113,24 @@ def build_config(values: dict[str, Any], dt: float, plant: PMSParams) -> ActiveC
     except ValueError as exc:
         raise ValueError(str(exc)) from None
     make_law(law, gains[law], plant, core.u_limit)  # the law itself must be constructible
-    return ActiveConfig(law, gains, core, float(r), float(timeout), dict(values))
+    new = ActiveConfig(law, gains, core, float(r), float(timeout), None if fallback == NO_FALLBACK else fallback,
+                       sup, dict(values))
+    if gain_check:
+        for name in (law, new.fallback):
+            if name is None:
+                continue
+            unchanged = (previous is not None and previous.gains[name] == gains[name]
+                         and previous.core.u_limit == core.u_limit and previous.supervisor == sup
+                         and name in (previous.law, previous.fallback))
+            if not unchanged:
+                why = check_gains(name, gains[name], plant, 1.0 / dt, core.u_limit, params=sup)
+                if why:
+                    raise ValueError(f"{name}: gains refused: {why} (gain_check:=false accepts them; the "
+                                     "supervisor still guards)")
+    return new
 
 
-class ControllerNode(NamedRefusalNode):
+class ControllerNode(ManagedNode):
     def __init__(self, **kwargs: Any):
         super().__init__("controller", **kwargs)
         P = ParameterType
@@ -101,9 +141,17 @@ class ControllerNode(NamedRefusalNode):
         gain_set = load_gain_set(v["gain_set"])  # raises naming the file
         file_params = read_params_file(gain_set_path(v["gain_set"]))
         default_law = file_params.get("controller_type", "adftsmc2")
+        self.autostart = declare(self, "autostart", True, descriptor(
+            "configure and activate at start", P.PARAMETER_BOOL, read_only=True))
+        self.gain_check = declare(self, "gain_check", True, descriptor(
+            "refuse gains that do not hold the nominal model at rate_hz (docs/ros.md)", P.PARAMETER_BOOL,
+            read_only=True))
         v["controller_type"] = declare(self, "controller_type", default_law, descriptor(
             f"control law, one of {', '.join(LAW_NAMES)}", P.PARAMETER_STRING,
             additional_constraints=f"one of {LAW_NAMES}"))
+        v["fallback_law"] = declare(self, "fallback_law", "pi", descriptor(
+            f"law the supervisor hands over to when the active one loses control; {NO_FALLBACK!r}: 0 V instead",
+            P.PARAMETER_STRING, additional_constraints=f"one of {LAW_NAMES} or {NO_FALLBACK}"))
         v["setpoint_rpm"] = declare(self, "setpoint_rpm", 0.0, descriptor(
             "speed set point [rpm] (also settable on the setpoint_rpm topic)", P.PARAMETER_DOUBLE,
             -SETPOINT_MAX, SETPOINT_MAX))
@@ -111,53 +159,81 @@ class ControllerNode(NamedRefusalNode):
             "output voltage limit +-u_limit, must be > 0 [V]", P.PARAMETER_DOUBLE, 0.0, U_LIMIT_MAX,
             additional_constraints=f"(0, {U_LIMIT_MAX}] V"))
         v["rate_hz"] = declare(self, "rate_hz", 1000.0, descriptor(
-            "control rate the discretization assumes; must equal the driver's rate_hz [Hz]",
-            P.PARAMETER_DOUBLE, 1.0, 1e5, read_only=True))
-        v["feedback_timeout"] = declare(self, "feedback_timeout", 0.1, descriptor(
-            "no valid joint_states for this long -> 0 V and ERROR [s]", P.PARAMETER_DOUBLE, 1e-3, 60.0))
+            "nominal control rate; must equal the driver's rate_hz [Hz]", P.PARAMETER_DOUBLE, 1.0, 1e5,
+            read_only=True))
+        v["feedback_timeout"] = declare(self, "feedback_timeout", 0.25, descriptor(
+            "no valid joint_states for this long -> 0 V and ERROR [s] (docs/ros.md: chosen from the stalls "
+            "measured under load)", P.PARAMETER_DOUBLE, 1e-3, 60.0))
         v["handover_tau"] = declare(self, "handover_tau", ControllerConfig().handover_tau, descriptor(
             "decay time of the residual voltage step after a law/gain switch [s]", P.PARAMETER_DOUBLE, 0.0, 10.0))
+        self.max_age = declare(self, "max_sample_age", 0.05, descriptor(
+            "real time: a joint_states sample older than this when it arrives is skipped [s]", P.PARAMETER_DOUBLE,
+            1e-4, 10.0, read_only=True))
+        self.max_speed = declare(self, "max_speed_rpm", 6000.0, descriptor(
+            "a measured speed beyond this is implausible (no-load maximum 4050 rpm) [rpm]", P.PARAMETER_DOUBLE,
+            100.0, 1e5, read_only=True))
+        self.max_rate = declare(self, "max_rate_rpm_s", 5e4, descriptor(
+            "a change of the measured speed faster than this is implausible (the motor's largest is about "
+            "1e4 rpm/s at 2.5 V) [rpm/s]", P.PARAMETER_DOUBLE, 100.0, 1e8, read_only=True))
+        self.max_step = declare(self, "max_step_rpm", 50.0, descriptor(
+            "noise allowance on top of max_rate_rpm_s x interval [rpm]", P.PARAMETER_DOUBLE, 0.0, 1e4,
+            read_only=True))
+        self.reacquire = declare(self, "reacquire_samples", 20, descriptor(
+            "consecutive mutually consistent samples that are accepted as a new level", P.PARAMETER_INTEGER,
+            read_only=True))
         v["diagnostics_period_s"] = declare(self, "diagnostics_period_s", 0.5, descriptor(
             "period of /diagnostics [s]", P.PARAMETER_DOUBLE, 0.05, 60.0, read_only=True))
         diff = declare_dataclass(self, DifferentiatorParams, "differentiator.", DifferentiatorParams(),
                                  extra_doc={"kind": "one of filtered, levant"})
         v.update({"differentiator." + k: x for k, x in diff.items()})
+        sup = declare_dataclass(self, SupervisorParams, "supervisor.", SupervisorParams())
+        v.update({"supervisor." + k: x for k, x in sup.items()})
         for law, entry in LAWS.items():
             vals = declare_dataclass(self, entry.gains, law + ".", gain_set[law],
                                      extra_doc={"regressor": "one of physical, literal",
                                                 "projection": "keep eta_hat in [0, 1]"})
             v.update({f"{law}.{k}": x for k, x in vals.items()})
+        if not isinstance(self.reacquire, int) or not 1 <= self.reacquire <= 10000:
+            raise ValueError(f"reacquire_samples: must be an integer in [1, 10000], got {self.reacquire!r}")
 
         self.plant = PMSParams()
         self.dt = 1.0 / v["rate_hz"]
         self._lock = threading.Lock()
-        self.config = build_config(v, self.dt, self.plant)  # raises naming the bad parameter
+        self.config = build_config(v, self.dt, self.plant, gain_check=self.gain_check)  # raises naming it
         self._pending: ActiveConfig | None = None
-        self._pending_setpoint = False  # setpoint_rpm was among the parameters set since the last swap
-        self.ctrl = SpeedController(self.config.core, self.config.gains[self.config.law], self.plant)
+        self._pending_setpoint = False
+        self._pending_rearm = False
+        self.sc = self._supervised(self.config)
+        self.accept_numeric_strings()
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
+        self.lifecycle = "unconfigured"
+        self.active = False
         self.setpoint = self.config.setpoint_rpm
-        self.steps = 0
-        self.rejected = 0
-        self.switches = 0
-        self.timeouts = 0
+        self.c = dict.fromkeys(("steps", "rejected", "switches", "timeouts", "duplicates", "errors", "foreign",
+                                "malformed", "stale", "out_of_order", "implausible", "reacquired", "gaps"), 0)
         self.last_switch = ""
         self.tripped = False
-        self.duplicates = 0
-        self.errors = 0
+        self.ambiguous = ""  # why the feedback cannot be attributed to one motor
         self._last_stamp: tuple[int, int] | None = None
+        self._last_t: float | None = None
         self._last_valid_wall = time.monotonic()
         self._last_u = 0.0
         self._last_eta = math.nan
-        self._started = False  # no valid feedback yet: the watchdog only trips after the first one
-        self._zeroed = False  # a forced 0 V was sent while tripped (the motor saw it)
+        self._started = False
+        self._zeroed = False
+        self._handover = False  # activate: seed from the next sample's speed and applied voltage
+        self._settled_at = 0.0  # sample time since which the estimator has run undisturbed
+        self._ok_y: float | None = None  # last accepted speed (rpm) and its time
+        self._ok_t = 0.0
+        self._cand: list[tuple[float, float]] = []  # rejected but mutually consistent samples
+        self.ages = AgeStats(self.max_age)
+        self._prev_driven: float | None = None
 
-        self.pub_u = self.create_publisher(Float64, "voltage_command", msgs.CONTROL_QOS)
+        self.pub_u = self.create_publisher(JointState, "voltage_command", msgs.CONTROL_QOS)
         self.pub_eta = self.create_publisher(Float64, "eta_hat", msgs.SIGNAL_QOS)
         self.pub_sig = self.create_publisher(Float64MultiArray, "controller_signals", msgs.SIGNAL_QOS)
-        # One message of each kind, reused (rclpy serializes at publish()).
-        self._u_msg = Float64()
+        self._u_msg = msgs.command_msg()
         self._eta_msg = Float64()
         self._sig_msg = msgs.new_signals_msg()
         self.pub_diag = self.create_publisher(msgs.DiagnosticArray, "/diagnostics", 10)
@@ -167,8 +243,49 @@ class ControllerNode(NamedRefusalNode):
         self.create_timer(0.01, self._watchdog, clock=steady)
         self.create_timer(v["diagnostics_period_s"], self._publish_diagnostics, clock=steady)
         self.get_logger().info(f"controller: {self.config.law} (gain set {v['gain_set']}) at {v['rate_hz']:g} Hz")
+        if self.autostart:
+            self.trigger_configure()
+            self.trigger_activate()
 
-    # -- parameters: gather, validate whole, swap at the next cycle ---------------------------
+    def _supervised(self, cfg: ActiveConfig) -> SupervisedController:
+        ctrl = SpeedController(cfg.core, cfg.gains[cfg.law], self.plant)
+        return SupervisedController(ctrl, cfg.fallback, cfg.gains[cfg.fallback] if cfg.fallback else None,
+                                    cfg.supervisor)
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def on_configure(self, state: State) -> TransitionCallbackReturn:
+        self.lifecycle = "inactive"
+        return SUCCESS
+
+    def on_activate(self, state: State) -> TransitionCallbackReturn:
+        self._handover = True
+        self._pending_rearm = True
+        self.tripped = False
+        self.active = True
+        self.lifecycle = "active"
+        return SUCCESS
+
+    def on_deactivate(self, state: State) -> TransitionCallbackReturn:
+        self.active = False
+        self.lifecycle = "inactive"
+        return SUCCESS
+
+    def on_cleanup(self, state: State) -> TransitionCallbackReturn:
+        self.lifecycle = "unconfigured"
+        return SUCCESS
+
+    def on_shutdown(self, state: State) -> TransitionCallbackReturn:
+        self.safe_stop()
+        self.lifecycle = "finalized"
+        return SUCCESS
+
+    def safe_stop(self) -> None:
+        """Process exit: the last command is 0 V (the driver's own stop and timeout back it up)."""
+        if self.active and self._last_stamp is not None:
+            self._publish_u(0.0)
+        self.active = False
+
+    # -- parameters: gather, validate whole, swap at the next cycle -----------------------------
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         with self._lock:
             base = self._pending if self._pending is not None else self.config
@@ -180,94 +297,202 @@ class ControllerNode(NamedRefusalNode):
                     return SetParametersResult(successful=False, reason=f"{p.name}: cannot be changed at runtime")
                 values[p.name] = p.value
             try:
-                new = build_config(values, self.dt, self.plant)
+                new = build_config(values, self.dt, self.plant, base, self.gain_check)
             except (ValueError, TypeError) as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
             self._pending = new
             if any(p.name == "setpoint_rpm" for p in parameters):
-                # Applied even when equal to the old parameter value: the topic may have moved
-                # the set point meanwhile, and `param set` must win.
-                self._pending_setpoint = True
+                self._pending_setpoint = True  # applied even when equal: the topic may have moved it
+            if any(p.name in ("controller_type", "fallback_law") for p in parameters):
+                self._pending_rearm = True  # a person chose a law: supervise it afresh
         return SetParametersResult(successful=True)
 
     def _apply_pending(self) -> None:
         with self._lock:
             new, self._pending = self._pending, None
             setpoint_set, self._pending_setpoint = self._pending_setpoint, False
-        if new is None:
-            return
-        old = self.config
-        if setpoint_set:
-            self.setpoint = new.setpoint_rpm
-        self.config = new
-        gains = new.gains[new.law]
-        if new.core == old.core and gains == old.gains[old.law]:
-            return
-        self.ctrl.reconfigure(new.core, gains)
-        self.switches += 1
-        self.last_switch = f"{old.law}->{new.law}" if new.law != old.law else f"{new.law} reconfigured"
-        self.get_logger().info(f"switched: {self.last_switch}")
+            rearm, self._pending_rearm = self._pending_rearm, False
+        if new is not None:
+            old = self.config
+            if setpoint_set:
+                self.setpoint = new.setpoint_rpm
+            self.config = new
+            sc = self.sc
+            sc.fallback_law = new.fallback
+            sc.fallback_gains = new.gains[new.fallback] if new.fallback else None
+            sc.supervisor.detector.params = new.supervisor
+            running = sc.ctrl.name
+            law_changed = new.law != old.law
+            if law_changed or new.core != old.core or new.gains[new.law] != old.gains[old.law]:
+                if sc.mode == Mode.PRIMARY or law_changed:
+                    sc.ctrl.reconfigure(new.core, new.gains[new.law])
+                    self.c["switches"] += 1
+                    self.last_switch = f"{running}->{new.law}" if law_changed else f"{new.law} reconfigured"
+                    self._settled_at = math.inf
+                    self.get_logger().info(f"switched: {self.last_switch}")
+        if rearm:
+            if self.sc.mode != Mode.PRIMARY and self.sc.ctrl.name != self.config.law:
+                self.sc.ctrl.switch(self.config.law, self.config.gains[self.config.law])
+            self.sc.rearm()
 
-    # -- the loop -----------------------------------------------------------------------------
+    # -- the loop ---------------------------------------------------------------------------------
     def _on_setpoint(self, msg: Float64) -> None:
         r = float(msg.data)
         if math.isfinite(r) and abs(r) <= SETPOINT_MAX:
             self.setpoint = r
         else:
-            self.get_logger().warning(f"setpoint_rpm: refused {r!r} (must be finite, within +-{SETPOINT_MAX:g} rpm)")
+            self.get_logger().warning(f"setpoint_rpm: refused {r!r} (must be finite, within +-{SETPOINT_MAX:g} rpm)",
+                                      throttle_duration_sec=1.0)
+
+    def _speed_of(self, msg: JointState) -> tuple[float, float] | None:
+        """(rpm, applied V) of the pms_motor joint, or None (counted) when the message is not ours."""
+        try:
+            i = msg.name.index(msgs.JOINT_NAME)
+        except ValueError:
+            self.c["foreign"] += 1
+            return None
+        if len(msg.velocity) != len(msg.name):
+            self.c["malformed"] += 1
+            return None
+        v = msg.velocity[i]
+        applied = msg.effort[i] if len(msg.effort) == len(msg.name) else math.nan
+        return (v * RPM_PER_RAD_S if math.isfinite(v) else math.nan), applied
+
+    def _plausible(self, t: float, y: float) -> bool:
+        """Physical range and rate of change; a consistent new level is reacquired."""
+        if abs(y) > self.max_speed:
+            self._cand.clear()
+            return False
+        if self._ok_y is None or abs(y - self._ok_y) <= self.max_step + self.max_rate * max(t - self._ok_t, 0.0):
+            self._cand.clear()
+            return True
+        cand = self._cand
+        if cand and abs(y - cand[-1][1]) > self.max_step + self.max_rate * max(t - cand[-1][0], 0.0):
+            cand.clear()
+        cand.append((t, y))
+        if len(cand) >= self.reacquire:
+            cand.clear()
+            self.c["reacquired"] += 1
+            self.get_logger().warning(f"measurement jumped to {y:.0f} rpm and stayed: taken as the new level")
+            return True
+        return False
 
     def _on_joint_states(self, msg: JointState) -> None:
         self._apply_pending()
-        st = (msg.header.stamp.sec, msg.header.stamp.nanosec)
-        if st == self._last_stamp and (not self.tripped or self._sim_time()):
-            # The same sample again: a lock-step driver re-publishes its last measurement while it
-            # waits for a command. Answering twice would advance the motor twice (also after a
-            # watchdog trip: with sim time a trip is no sign of a new driver).
-            self.duplicates += 1
+        got = self._speed_of(msg)
+        if got is None:
             return
-        went_back = self._last_stamp is not None and st < self._last_stamp
-        self._last_stamp = st
-        v = msg.velocity[0] if len(msg.velocity) > 0 else math.nan
-        y = v * RPM_PER_RAD_S if math.isfinite(v) else math.nan
+        y, applied = got
+        st = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        t = st[0] + st[1] * 1e-9
+        sim = self._sim_time()
+        if self._last_stamp is not None and st == self._last_stamp and (not self.tripped or sim):
+            # The same sample again (a lock-step driver re-publishes while it waits): answering twice
+            # would advance the motor twice.
+            self.c["duplicates"] += 1
+            return
+        if self._last_stamp is not None and st < self._last_stamp:
+            if self._last_t - t > 1.0 and (sim or self.tripped):
+                self._restart()  # a new driver started its clock again
+            else:
+                self.c["out_of_order"] += 1  # two sources, or a late duplicate: never step backwards
+                return
+        if not sim:
+            age = self.get_clock().now().nanoseconds * 1e-9 - t
+            self.ages.add(age)
+            if age > self.max_age:
+                self.c["stale"] += 1
+                self._last_stamp, self._last_t = st, t
+                return
+        dt = None if self._last_t is None else t - self._last_t
+        self._last_stamp, self._last_t = st, t
+        if math.isfinite(y) and not self._plausible(t, y):
+            self.c["implausible"] += 1
+            y = math.nan
+        elif math.isfinite(y):
+            self._ok_y, self._ok_t = y, t
+        if not self.active:
+            return
         if math.isfinite(y) and self.tripped:
             self.tripped = False
-            if self._zeroed or went_back or not self._sim_time():
-                # Feedback is back after a timeout (e.g. a restarted driver): the motor saw 0 V meanwhile.
-                self.ctrl.reset()
-                self.get_logger().info("feedback restored: controller reset, resuming")
+            if self._zeroed or not sim:
+                self._reset("feedback restored: controller reset, resuming")
             else:
-                # Lock-step: only the wall clock stalled; the plant waited for this very answer.
                 self.get_logger().info("feedback restored (sim time, no 0 V was applied): resuming")
             self._zeroed = False
+        if self._handover and math.isfinite(y):
+            self._start_from(y, applied)
         try:
-            out = self.ctrl.step(y, self.setpoint)
+            out = self.sc.step(t, y, self.setpoint, dt)
         except (ArithmeticError, ValueError) as exc:
-            # A law whose state blew up (e.g. absurd but in-range gains): 0 V, start afresh.
             self.get_logger().error(f"control step failed ({exc}): 0 V, controller reset")
-            self.ctrl.reset()
-            self.errors += 1
-            self._u_msg.data = 0.0
-            self.pub_u.publish(self._u_msg)
+            self._reset("")
+            self.c["errors"] += 1
+            self._publish_u(0.0)
             return
-        self.steps += 1
+        self.c["steps"] += 1
         if out.valid:
             self._last_valid_wall = time.monotonic()
             self._started = True
         else:
-            self.rejected += 1
+            self.c["rejected"] += 1
+        mode = self.sc.mode
+        if mode != Mode.PRIMARY and self.sc.supervisor.events and self.sc.supervisor.events[-1][0] == t:
+            self.get_logger().error(f"loss of control ({self.sc.supervisor.reason}): "
+                                    + (f"fallback to {self.sc.ctrl.name}" if mode == Mode.FALLBACK else "0 V"))
+            self._publish_diagnostics()
+        u = 0.0 if (self.tripped or self.ambiguous or mode == Mode.STOPPED) else self._safe(out.u)
         if self.tripped:
-            u = 0.0
             self._zeroed = True
-        else:
-            u = self._safe(out.u)
         self._last_u = u
+        if out.valid and self._settled_at == math.inf:
+            self._settled_at = t
+        eta_valid = (self.sc.ctrl.law.has_estimator and mode == Mode.PRIMARY and not self.tripped
+                     and not self.ambiguous and out.valid and t - self._settled_at >= ETA_SETTLE_S)
         self._last_eta = out.eta_hat
-        self._u_msg.data = u
-        self.pub_u.publish(self._u_msg)
+        self._publish_u(u)
         self._eta_msg.data = float(out.eta_hat)
         self.pub_eta.publish(self._eta_msg)
-        msgs.set_signals(self._sig_msg, (u, *out[1:8], self.setpoint))
+        law = self.sc.ctrl.name
+        s_pub = driven_variable(law, out.s, out.s_dot)
+        s_dot_pub = out.s_dot if s_pub is out.s else self._rate_of(s_pub, dt)
+        msgs.set_signals(self._sig_msg, (u, s_pub, s_dot_pub, out.u_eq, out.u_sw, out.eta_hat, out.x1, out.x2,
+                                         self.setpoint, out.s, 1.0 if eta_valid else 0.0, t,
+                                         dt if dt is not None else self.dt, float(mode)))
         self.pub_sig.publish(self._sig_msg)
+
+    def _rate_of(self, x: float, dt: float | None) -> float:
+        prev, self._prev_driven = self._prev_driven, x
+        if prev is None or not dt or not math.isfinite(x):
+            return 0.0
+        return (x - prev) / dt
+
+    def _start_from(self, y: float, applied: float) -> None:
+        """Activation: continue from the motor as it is (speed y, last applied voltage)."""
+        self._handover = False
+        if math.isfinite(applied) and applied != 0.0:
+            self.sc.ctrl.start_from(y, applied, self.setpoint)
+        else:
+            self.sc.ctrl.reset()  # nothing drives the motor: a fresh start (lock-step equals `simulate`)
+        self._settled_at = math.inf
+
+    def _reset(self, why: str) -> None:
+        self.sc.ctrl.reset()
+        self._settled_at = math.inf
+        if why:
+            self.get_logger().info(why)
+
+    def _restart(self) -> None:
+        self._reset("sample time went back: a new driver; controller reset")
+        self._ok_y = None
+        self._last_stamp = self._last_t = None
+
+    def _publish_u(self, u: float) -> None:
+        m = self._u_msg
+        if self._last_stamp is not None:
+            m.header.stamp.sec, m.header.stamp.nanosec = self._last_stamp
+        m.effort[0] = u
+        self.pub_u.publish(m)
 
     def _sim_time(self) -> bool:
         return bool(self.get_parameter("use_sim_time").value)
@@ -279,53 +504,73 @@ class ControllerNode(NamedRefusalNode):
         return -lim if u < -lim else (lim if u > lim else u)
 
     def _watchdog(self) -> None:
-        if not self._started:
+        if not self._started or not self.active:
             return
         silent = time.monotonic() - self._last_valid_wall
         if silent > self.config.feedback_timeout:
             sim = self._sim_time()
             if not self.tripped:
                 self.tripped = True
-                self.timeouts += 1
+                self.c["timeouts"] += 1
                 self.get_logger().error(
                     f"no valid feedback for {silent:.3f} s (feedback_timeout {self.config.feedback_timeout:g} s): "
                     + ("sim time: ERROR only, no 0 V published (the plant waits for the next answer)" if sim
                        else "commanding 0 V"))
                 self._publish_diagnostics()
             if sim:
-                # A lock-step driver steps once per command: a 0 V of our own would be an
-                # unmeasured extra plant step (and the plant does not move without commands).
                 return
             self._last_u = 0.0
             self._zeroed = True
-            self._u_msg.data = 0.0
-            self.pub_u.publish(self._u_msg)
+            self._publish_u(0.0)
+
+    def _check_sources(self) -> None:
+        n = self.count_publishers("joint_states")
+        why = f"{n} publishers on joint_states: feedback ambiguous" if n > 1 else ""
+        if why != self.ambiguous:
+            (self.get_logger().error if why else self.get_logger().info)(why or "one joint_states source again")
+            if not why:
+                self._reset("")
+                self._ok_y = None
+        self.ambiguous = why
 
     def _publish_diagnostics(self) -> None:
+        self._check_sources()
         silent = time.monotonic() - self._last_valid_wall
-        if self.tripped:
-            level, message = msgs.ERROR, f"no feedback for {silent:.2f} s: output 0 V"
+        mode = self.sc.mode
+        if self.lifecycle != "active":
+            level, message = msgs.WARN, f"{self.lifecycle}: no commands"
+        elif self.ambiguous:
+            level, message = msgs.ERROR, self.ambiguous + ": output 0 V"
+        elif self.tripped:
+            level, message = msgs.ERROR, f"no valid feedback for {silent:.2f} s: output 0 V"
             if self._sim_time():
-                message = f"no feedback for {silent:.2f} s (sim time: no 0 V published)"
+                message = f"no valid feedback for {silent:.2f} s (sim time: no 0 V published)"
+        elif mode == Mode.STOPPED:
+            level, message = msgs.ERROR, f"stopped at 0 V: the fallback lost control too ({self.sc.supervisor.reason})"
+        elif mode == Mode.FALLBACK:
+            level, message = msgs.ERROR, (f"{self.config.law} lost control ({self.sc.supervisor.reason}): running "
+                                          f"fallback {self.sc.ctrl.name}")
         elif not self._started:
             level, message = msgs.WARN, "waiting for joint_states"
+        elif self.c["implausible"] and self._ok_y is not None and self.c["steps"] and silent > 0.05:
+            level, message = msgs.WARN, "holding: implausible measurements"
         else:
             level, message = msgs.OK, "running"
         values = {
-            "controller_type": self.config.law, "setpoint_rpm": self.setpoint, "u": self._last_u,
-            "u_limit": self.config.core.u_limit, "eta_hat": self._last_eta, "steps": self.steps,
-            "rejected_measurements": self.rejected, "duplicates": self.duplicates, "step_errors": self.errors,
-            "timeouts": self.timeouts, "switches": self.switches,
-            "last_switch": self.last_switch, "feedback_age_s": silent,
+            "state": self.lifecycle, "controller_type": self.config.law, "running_law": self.sc.ctrl.name,
+            "supervisor": mode.name.lower(), "supervisor_reason": self.sc.supervisor.reason,
+            "fallback_law": self.config.fallback or NO_FALLBACK, "setpoint_rpm": self.setpoint, "u": self._last_u,
+            "u_limit": self.config.core.u_limit, "eta_hat": self._last_eta, "last_switch": self.last_switch,
+            "feedback_age_s": silent, "gaps": self.sc.ctrl.gaps, **self.c, **self.ages.window(),
+            "max_sample_age_s": self.max_age,
         }
         st = msgs.status("servo_fts: controller", level, message, values)
         self.pub_diag.publish(msgs.diagnostic_array(self.get_clock().now().to_msg(), [st]))
 
 
 def main(args=None) -> None:
-    sys.exit(run_node(ControllerNode, args))
+    raise SystemExit(run_node(ControllerNode, args))
 
 
 if __name__ == "__main__":
     main()
-

@@ -1,33 +1,49 @@
-"""The `driver` node: the motor side of the loop, behind a `Backend` (servo_fts.backends).
+"""The `driver` node: the motor side of the loop, behind a `Backend` (servo_fts.backends). Managed.
 
-Publishes  joint_states (sensor_msgs/JointState: "pms_motor", position rad, velocity rad/s),
-           applied_voltage (std_msgs/Float64, V: what reached the amplifier), /diagnostics,
-           /clock (rosgraph_msgs/Clock, lock-step mode only).
-Subscribes voltage_command (std_msgs/Float64, V).
+Publishes  joint_states (sensor_msgs/JointState "pms_motor": position rad, velocity rad/s, effort =
+           the applied voltage V), applied_voltage (std_msgs/Float64, V), fault_events
+           (diagnostic_msgs/DiagnosticArray, one per applied fault change, stamped with the sample
+           time it took effect; transient local), /diagnostics, /clock (lock-step only).
+Subscribes voltage_command (sensor_msgs/JointState: effort[0] = V, header.stamp = the stamp of
+           the joint_states sample it answers).
+Services   ~/estop (std_srvs/Trigger): 0 V now, from every state, latched until the next activate;
+           the lifecycle services (/driver/change_state, ... as `ros2 lifecycle` uses them).
+
+Lifecycle (the ros2_control hardware model):
+* unconfigured: nothing runs; a failed configure stays here, reason logged and on /diagnostics.
+* configure: build the backend (the sim plant; or open the serial port, HELLO, validate).
+* inactive: the motor input is 0 V and the rig disarmed; measurements are published.
+* activate: arm (serial); commands reach the motor. A refused arm (e-stop held) fails it.
+* deactivate: 0 V at once, disarm. cleanup: close the port. shutdown / error: 0 V, e-stop.
+* A serial link loss, the bridge's heartbeat watchdog or an e-stop disarm the rig: the driver
+  leaves active by itself (ERROR with the reason) and stays at 0 V until an explicit activate.
+  It never re-arms on its own.
+`autostart` (default: true for the sim backend, false for serial) configures and activates at
+start, so `ros2 run servo_fts driver` still just runs the simulated motor.
 
 Modes
-* real time (lockstep:=false): a timer at rate_hz; each tick applies the latest command (0 V
-  before the first one; non-finite commands count as 0 V), steps the backend one period and
-  publishes the measurement. No command for longer than `command_timeout` (a dead controller)
-  -> 0 V, counted, ERROR on /diagnostics; the next command resumes normal operation.
-* lock-step (lockstep:=true): one backend step per published sample: after publishing sample k
-  the driver takes exactly one command as its answer; further commands before sample k+1 are
-  dropped and counted (`extra_commands`). Each accepted command is followed by /clock with the new
-  sim time and the measurement. The first measurement is published at start and re-published
-  every `lockstep_republish_s` while no command arrives, so a late controller can start the
-  exchange. Runs do not depend on machine load.
+* real time (lockstep:=false): a steady timer at rate_hz. Each tick applies the latest fresh
+  command (0 V before the first, when not active, after command_timeout without one, or for a
+  non-finite one) and steps the backend over the time that really passed since the last tick: a
+  late loop shows what a rig would show (the sim motor keeps turning; for a stall longer than
+  sim_watchdog_s the sim applies 0 V for the rest of it, as the bridge's watchdog would).
+  Achieved rate, late and missed periods are on /diagnostics (WARN outside timing.rate_tolerance);
+  a loop below timing.min_rate_fraction of its rate for timing.overrun_s cannot keep up: 0 V,
+  ERROR, and the driver leaves active.
+* lock-step (lockstep:=true): one backend step per answered sample: a command is taken only when
+  its stamp is the stamp of the last published sample (one answer per sample; anything else is
+  dropped and counted), then the driver steps, publishes /clock and the next sample. Idle, the
+  last sample is re-published every lockstep_republish_s. Runs do not depend on machine load.
 
-Faults: the fault.* parameters can be changed at runtime; a change is validated as a whole
-FaultState and applied at the top of the next period, or, when `fault.at` is set in the same
-request or before it, to a backend time still ahead, at the first period starting at or after it (how a
-lock-step experiment places a fault exactly on its sample, whatever the machine's load).
-fault.sensor_stuck = NaN means not stuck.
+Faults: fault.* can be changed at runtime; a change is validated as one FaultState and applied at
+the top of the next period, or at `fault.at` (s, on the joint_states stamp time base: sim time
+in lock-step, the driver's ROS clock in real time; 0 = next period; a time in the past, more
+than 3600 s ahead or not finite is refused). fault.sensor_stuck = NaN means not stuck.
 """
 
 from __future__ import annotations
 
 import math
-import sys
 import threading
 import time
 from typing import Any
@@ -35,15 +51,18 @@ from typing import Any
 from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.clock import Clock as RclClock
 from rclpy.clock import ClockType
+from rclpy.lifecycle import State, TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
 
 from servo_fts.backends import Backend, Sample, SimBackend
 from servo_fts.core.faults import FaultState
 from servo_fts.core.plant import PMSParams, SensorParams
+from servo_fts.core.timing import LoopTiming, TimingParams
 from servo_fts.nodes import msgs
-from servo_fts.nodes.params import NamedRefusalNode, declare, declare_dataclass, descriptor, field_descriptors
+from servo_fts.nodes.params import ManagedNode, declare, declare_dataclass, descriptor, field_descriptors
 from servo_fts.nodes.runtime import PASS_THROUGH, run_node
 
 BACKENDS = ("sim", "serial")
@@ -53,6 +72,15 @@ SERIAL_DEFAULTS: dict[str, Any] = {
     "serial.port": "/dev/ttyUSB0", "serial.baud": 921600, "serial.tacho_v_per_krpm": 3.0,
     "serial.amp_gain": 1.0, "serial.offset_v": 0.0,
 }
+FAULT_AT_HORIZON = 3600.0  # s: a fault.at further ahead than this is a mistake (an epoch for a sim time)
+SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
+STUCK_MAX = 1e4  # rpm: a stuck tacho reads within its range (no-load maximum 4050 rpm)
+
+
+def _refuse_stuck(value: float) -> str:
+    if isinstance(value, float) and (math.isnan(value) or abs(value) <= STUCK_MAX):
+        return ""
+    return f"fault.sensor_stuck: must be NaN (not stuck) or within +-{STUCK_MAX:g} rpm, got {value!r}"
 
 
 def _dataclass_from(cls: type, prefix: str, node_params: dict[str, Any]) -> Any:
@@ -89,8 +117,7 @@ def make_backend(node_params: dict[str, Any]) -> Backend:
             dt=dt, seed=int(node_params.get("seed", 0)), faults=faults_from(node_params),
         )
     if name == "serial":
-        # ---- serial backend (owned by servo_fts.hw; imported lazily so 'sim' needs no pyserial) ----
-        from servo_fts.hw.backend import SerialBackend
+        from servo_fts.hw.backend import SerialBackend  # lazily: 'sim' needs no pyserial
 
         return SerialBackend(
             port=node_params.get("serial.port", SERIAL_DEFAULTS["serial.port"]),
@@ -104,102 +131,261 @@ def make_backend(node_params: dict[str, Any]) -> Backend:
             u_limit=float(node_params.get("plant.u_max", 2.5)),
             faults=faults_from(node_params),
         )
-        # ---- end serial ----
     raise ValueError(f"backend: unknown backend {name!r}, expected one of {BACKENDS}")
 
 
-class DriverNode(NamedRefusalNode):
+def _ns(t: float) -> tuple[int, int]:
+    ns = round(t * 1e9)
+    return ns // 1_000_000_000, ns % 1_000_000_000
+
+
+class DriverNode(ManagedNode):
     def __init__(self, **kwargs: Any):
         super().__init__("driver", **kwargs)
         P = ParameterType
         ro = True
-        self.params: dict[str, Any] = {}
-        self.params["backend"] = declare(self, "backend", "sim", descriptor(
+        v: dict[str, Any] = {}
+        v["backend"] = declare(self, "backend", "sim", descriptor(
             f"motor backend, one of {BACKENDS}", P.PARAMETER_STRING, read_only=ro))
-        self.params["rate_hz"] = declare(self, "rate_hz", 1000.0, descriptor(
+        if v["backend"] not in BACKENDS:
+            raise ValueError(f"backend: unknown backend {v['backend']!r}, expected one of {BACKENDS}")
+        v["autostart"] = declare(self, "autostart", v["backend"] == "sim", descriptor(
+            "configure and activate at start (default: true for sim, false for serial)", P.PARAMETER_BOOL,
+            read_only=ro))
+        v["rate_hz"] = declare(self, "rate_hz", 1000.0, descriptor(
             "sample rate of the real-time loop and period of one backend step [Hz]", P.PARAMETER_DOUBLE, 1.0, 1e5,
             read_only=ro))
-        self.params["lockstep"] = declare(self, "lockstep", False, descriptor(
-            "true: one backend step per received command, publish /clock (sim time)", P.PARAMETER_BOOL, read_only=ro))
-        self.params["seed"] = declare(self, "seed", 0, descriptor("seed of the sim tacho noise", P.PARAMETER_INTEGER,
-                                                                   read_only=ro))
-        self.params["lockstep_republish_s"] = declare(self, "lockstep_republish_s", 0.2, descriptor(
+        v["lockstep"] = declare(self, "lockstep", False, descriptor(
+            "true: one backend step per answered sample, publish /clock (sim time)", P.PARAMETER_BOOL, read_only=ro))
+        v["seed"] = declare(self, "seed", 0, descriptor("seed of the sim tacho noise", P.PARAMETER_INTEGER,
+                                                         read_only=ro))
+        v["lockstep_republish_s"] = declare(self, "lockstep_republish_s", 0.2, descriptor(
             "lock-step: re-publish the last measurement after this long without a command [s]",
             P.PARAMETER_DOUBLE, 0.01, 10.0, read_only=ro))
-        self.params["command_timeout"] = declare(self, "command_timeout", 0.1, descriptor(
-            "real time: no voltage_command for longer than this -> 0 V and ERROR [s]", P.PARAMETER_DOUBLE,
-            0.0, 10.0, read_only=ro, additional_constraints="(0, 10] s"))
-        if not (self.params["command_timeout"] > 0.0):
-            raise ValueError(f"command_timeout: must be in (0, 10] s, got {self.params['command_timeout']!r}")
-        self.params["diagnostics_period_s"] = declare(self, "diagnostics_period_s", 1.0, descriptor(
-            "period of /diagnostics [s]", P.PARAMETER_DOUBLE, 0.05, 60.0, read_only=ro))
+        v["command_timeout"] = declare(self, "command_timeout", 0.25, descriptor(
+            "real time: no fresh voltage_command for longer than this -> 0 V and ERROR [s] (docs/ros.md: "
+            "chosen from the stalls measured under load)", P.PARAMETER_DOUBLE, 0.001, 10.0, read_only=ro))
+        v["sim_watchdog_s"] = declare(self, "sim_watchdog_s", 0.05, descriptor(
+            "real-time sim: a loop stall longer than this runs the motor at 0 V for the rest of it, as the "
+            "bridge's heartbeat watchdog does [s]", P.PARAMETER_DOUBLE, 0.001, 10.0, read_only=ro))
+        v["diagnostics_period_s"] = declare(self, "diagnostics_period_s", 0.5, descriptor(
+            "period of /diagnostics, also the window of the loop-rate statistics [s]", P.PARAMETER_DOUBLE,
+            0.05, 60.0, read_only=ro))
         for prefix, cls in (("plant.", PMSParams), ("sensor.", SensorParams)):
-            for k, v in declare_dataclass(self, cls, prefix, read_only=ro).items():
-                self.params[prefix + k] = v
+            for k, x in declare_dataclass(self, cls, prefix, read_only=ro).items():
+                v[prefix + k] = x
+        timing = declare_dataclass(self, TimingParams, "timing.", TimingParams(rate_hz=v["rate_hz"]), read_only=ro)
+        timing["rate_hz"] = v["rate_hz"]
         for name, default in SERIAL_DEFAULTS.items():
             ptype = P.PARAMETER_STRING if isinstance(default, str) else (
                 P.PARAMETER_INTEGER if isinstance(default, int) else P.PARAMETER_DOUBLE)
-            self.params[name] = declare(self, name, default, descriptor(f"serial backend: {name[7:]}", ptype,
-                                                                        read_only=ro))
-        # Faults: changeable at runtime.
+            v[name] = declare(self, name, default, descriptor(f"serial backend: {name[7:]}", ptype, read_only=ro))
         for name, desc in field_descriptors(FaultState, "fault.").items():
-            self.params[name] = declare(self, name, getattr(FaultState(), name[6:]), desc)
-        self.params["fault.sensor_stuck"] = declare(self, "fault.sensor_stuck", math.nan, descriptor(
-            "tacho reading stuck at this value; NaN = not stuck [rpm]", P.PARAMETER_DOUBLE))
-        self.params["fault.at"] = declare(self, "fault.at", -1.0, descriptor(
-            "apply the fault.* values set with it at this backend time [s]; < 0 or past = next period",
-            P.PARAMETER_DOUBLE))
-
-        self.backend = make_backend(self.params)  # raises with the parameter name
-        self.faults = faults_from(self.params)
-        self._pending_faults: FaultState | None = None
-        self._pending_at = -1.0  # s, backend time at which _pending_faults take effect
-        self._lock = threading.Lock()
+            v[name] = declare(self, name, getattr(FaultState(), name[6:]), desc)
+        v["fault.sensor_stuck"] = declare(self, "fault.sensor_stuck", math.nan, descriptor(
+            f"tacho reading stuck at this value, |value| <= {STUCK_MAX:g}; NaN = not stuck [rpm]", P.PARAMETER_DOUBLE,
+            additional_constraints=f"NaN or [-{STUCK_MAX:g}, {STUCK_MAX:g}] rpm"))
+        why = _refuse_stuck(v["fault.sensor_stuck"])
+        if why:
+            raise ValueError(why)
+        v["fault.at"] = declare(self, "fault.at", 0.0, descriptor(
+            "apply the fault.* values set with it at this time on the joint_states stamp time base (sim time "
+            "in lock-step, ROS time in real time); 0 = next period [s]", P.PARAMETER_DOUBLE))
+        self.params = v
+        self.timing_params = TimingParams(**{k: float(x) for k, x in timing.items()})
+        self.faults = faults_from(v)  # raises naming the field
+        self.lockstep = bool(v["lockstep"])
+        self.is_sim = v["backend"] == "sim"
+        self.hardware_id = "sim" if self.is_sim else str(v["serial.port"])
+        self.accept_numeric_strings()
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        self.lockstep = bool(self.params["lockstep"])
-        self.steps = 0
-        self.commands = 0
-        self.bad_commands = 0
+        self.backend: Backend | None = None
+        self.lifecycle = "unconfigured"
+        self.active = False
+        self.estopped = False
+        self.trip = ""  # why the driver left active by itself (shown until the next activate)
+        self.config_error = ""
+        self._lock = threading.Lock()
+        self._pending_faults: FaultState | None = None
+        self._pending_at = 0.0
+        self.steps = self.commands = self.bad_commands = self.extra_commands = self.foreign_commands = 0
+        self.stale_commands = self.command_timeouts = self.timeout_ticks = 0
         self.fault_changed_at = math.nan
-        self.extra_commands = 0  # lock-step: commands beyond the one answer per sample (dropped)
-        self.command_timeouts = 0  # real time: how often commands stopped for > command_timeout
-        self.timeout_ticks = 0  # real time: periods run at 0 V because no command was fresh
         self.timed_out = False
         self._u = 0.0
-        self._last_cmd_wall = time.monotonic()  # before the first command: the time since start counts
+        self._last_cmd_wall = time.monotonic()
         self._first_cmd = False
-        self._awaiting_answer = False  # lock-step: the last published sample has not been answered yet
+        self._last_sample = Sample(0.0, math.nan, math.nan, 0.0, False)
+        self._last_stamp = (0, 0)
         self._last_pub_wall = 0.0
-        self._last_sample: Sample = self.backend.read()
+        self._loop_timer = None
+        self._idle_timer = None
+        self.timing = LoopTiming(self.timing_params)
 
         # One message of each kind, reused: rclpy serializes at publish(), so only the data fields change.
         self._js = JointState()
         self._js.name = [msgs.JOINT_NAME]
         self._js.position = [0.0]
         self._js.velocity = [0.0]
+        self._js.effort = [0.0]
         self._u_msg = Float64()
         self._clock_msg = Clock()
         self.pub_js = self.create_publisher(JointState, "joint_states", msgs.SIGNAL_QOS)
         self.pub_u = self.create_publisher(Float64, "applied_voltage", msgs.SIGNAL_QOS)
+        self.pub_faults = self.create_publisher(msgs.DiagnosticArray, "fault_events", msgs.EVENT_QOS)
         self.pub_diag = self.create_publisher(msgs.DiagnosticArray, "/diagnostics", 10)
         self.pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lockstep else None
-        self._cmd_sub = self.create_subscription(Float64, "voltage_command", self._on_command, msgs.CONTROL_QOS)
+        self.create_subscription(JointState, "voltage_command", self._on_command, msgs.CONTROL_QOS)
+        self.create_service(Trigger, "~/estop", self._on_estop)
         # The driver is the time source: its timers run on the steady clock, never on /clock (with
         # use_sim_time a lock-step driver would otherwise wait for itself).
-        steady = RclClock(clock_type=ClockType.STEADY_TIME)
-        if self.lockstep:
-            self.create_timer(self.params["lockstep_republish_s"] / 2.0, self._lockstep_idle, clock=steady)
-            self._publish(self._last_sample)
-            self._awaiting_answer = True
-        else:
-            self.create_timer(1.0 / self.params["rate_hz"], self._tick, clock=steady)
-        self.create_timer(self.params["diagnostics_period_s"], self._publish_diagnostics, clock=steady)
+        self._steady = RclClock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(v["diagnostics_period_s"], self._on_diagnostics_timer, clock=self._steady)
         self.get_logger().info(
-            f"driver: backend={self.params['backend']} {'lock-step' if self.lockstep else 'real-time'} "
-            f"at {self.params['rate_hz']:g} Hz")
+            f"driver: backend={v['backend']} {'lock-step' if self.lockstep else 'real-time'} at {v['rate_hz']:g} Hz, "
+            f"autostart={v['autostart']}")
+        if v["autostart"]:
+            self.trigger_configure()
+            if self.lifecycle == "inactive":
+                self.trigger_activate()
 
-    # -- parameters -----------------------------------------------------------------------
+    # -- lifecycle ----------------------------------------------------------------------------
+    def on_configure(self, state: State) -> TransitionCallbackReturn:
+        try:
+            self.backend = make_backend(self.params)
+        except (ValueError, OSError) as exc:
+            self.config_error = f"configure failed: {exc}"
+            self.get_logger().error(self.config_error)
+            self._publish_diagnostics()
+            return FAILURE
+        link = getattr(self.backend, "health", None)
+        if link is not None and link().get("state") != "up":
+            self.config_error = f"configure failed: serial link {link().get('state')}: {link().get('last_error', '')}"
+            self.get_logger().error(self.config_error)
+            self.backend.close()
+            self.backend = None
+            self._publish_diagnostics()
+            return FAILURE
+        self.config_error = ""
+        self._last_sample = self.backend.read()
+        self._publish_fault_event(self._last_sample.t if self.lockstep else self._now_s(), requested_at=math.nan)
+        if self.lockstep:
+            self._idle_timer = self.create_timer(self.params["lockstep_republish_s"] / 2.0, self._lockstep_idle,
+                                                 clock=self._steady)
+            self._publish(self._last_sample)
+        else:
+            self.timing = LoopTiming(self.timing_params)
+            self._loop_timer = self.create_timer(1.0 / self.params["rate_hz"], self._tick, clock=self._steady)
+        self.lifecycle = "inactive"
+        return SUCCESS
+
+    def on_activate(self, state: State) -> TransitionCallbackReturn:
+        arm = getattr(self.backend, "arm", None)
+        if arm is not None and not arm():
+            h = self.backend.health()
+            self.trip = f"activate refused: bridge not armed ({h.get('estop_reason') or h.get('disarm_reason')})"
+            self.get_logger().error(self.trip)
+            self._publish_diagnostics()
+            return FAILURE
+        self.estopped = False
+        self.trip = ""
+        self._first_cmd = False
+        self._last_cmd_wall = time.monotonic()
+        self.timed_out = False
+        if not self.lockstep:
+            self.timing = LoopTiming(self.timing_params)  # configure -> activate time is no late period
+        self.active = True
+        self.lifecycle = "active"
+        self.get_logger().info("active: commands reach the motor")
+        return SUCCESS
+
+    def on_deactivate(self, state: State) -> TransitionCallbackReturn:
+        self._zero_now(disarm=True)
+        self.lifecycle = "inactive"
+        self.get_logger().info("inactive: 0 V, disarmed" + (f" ({self.trip})" if self.trip else ""))
+        return SUCCESS
+
+    def on_cleanup(self, state: State) -> TransitionCallbackReturn:
+        self._stop_timers()
+        if self.backend is not None:
+            self.backend.close()
+            self.backend = None
+        self.lifecycle = "unconfigured"
+        return SUCCESS
+
+    def on_shutdown(self, state: State) -> TransitionCallbackReturn:
+        self.safe_stop()
+        self.lifecycle = "finalized"
+        return SUCCESS
+
+    def on_error(self, state: State) -> TransitionCallbackReturn:
+        self.get_logger().error("error processing: 0 V, e-stop")
+        self.safe_stop()
+        self.lifecycle = "unconfigured"
+        return SUCCESS
+
+    def _stop_timers(self) -> None:
+        for t in (self._loop_timer, self._idle_timer):
+            if t is not None:
+                self.destroy_timer(t)
+        self._loop_timer = self._idle_timer = None
+
+    def _zero_now(self, disarm: bool) -> None:
+        self.active = False
+        self._u = 0.0
+        be = self.backend
+        if be is None:
+            return
+        if disarm and hasattr(be, "disarm"):
+            be.disarm("driver deactivated")
+        if not self.lockstep and not self.is_sim:
+            self._step(0.0, None)  # the rig sees 0 V now, not at the next tick
+        self._u_msg.data = 0.0
+
+    def _leave_active(self, reason: str) -> None:
+        """Something disarmed the motor or the loop cannot keep up: 0 V, ERROR, inactive until activate."""
+        self.trip = reason
+        self.get_logger().error(f"leaving active: {reason}: 0 V until an explicit activate")
+        self._zero_now(disarm=True)
+        if self.lifecycle == "active":
+            self.trigger_deactivate()
+        self._publish_diagnostics()
+
+    def safe_stop(self) -> None:
+        """Process exit (SIGINT/SIGTERM) and shutdown: 0 V at the motor first, e-stop the rig, close."""
+        self._stop_timers()
+        self.active = False
+        self._u = 0.0
+        be = self.backend
+        if be is None:
+            return
+        if self.is_sim:
+            sample = be.step(0.0, None)
+            self._last_sample = sample
+            self._u_msg.data = 0.0
+            self.pub_u.publish(self._u_msg)
+        else:
+            be.estop()
+        be.close()
+        self.backend = None
+
+    def _on_estop(self, request, response):
+        self.estopped = True
+        est = getattr(self.backend, "estop", None)
+        if est is not None:
+            est()
+        was_active = self.lifecycle == "active"
+        self._u = 0.0
+        if was_active:
+            self._leave_active("e-stop requested")
+        else:
+            self.trip = "e-stop requested"
+        response.success = True
+        response.message = f"e-stop latched in state {self.lifecycle}: 0 V until the next activate"
+        return response
+
+    # -- parameters -----------------------------------------------------------------------------
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         candidate = {}
         for p in parameters:
@@ -211,11 +397,15 @@ class DriverNode(NamedRefusalNode):
         if not candidate:
             return SetParametersResult(successful=True)
         with self._lock:
-            merged = {**{k: v for k, v in self.params.items() if k.startswith("fault.")}, **candidate}
-            stuck = merged.get("fault.sensor_stuck")
-            if isinstance(stuck, float) and math.isinf(stuck):
-                return SetParametersResult(successful=False,
-                                           reason="fault.sensor_stuck: must be finite (or NaN = not stuck)")
+            merged = {**{k: x for k, x in self.params.items() if k.startswith("fault.")}, **candidate}
+            if "fault.at" in candidate:
+                why = self._refuse_fault_at(candidate["fault.at"])
+                if why:
+                    return SetParametersResult(successful=False, reason=why)
+            if "fault.sensor_stuck" in candidate:
+                why = _refuse_stuck(candidate["fault.sensor_stuck"])
+                if why:
+                    return SetParametersResult(successful=False, reason=why)
             try:
                 new = faults_from(merged)
             except (ValueError, TypeError) as exc:
@@ -226,77 +416,116 @@ class DriverNode(NamedRefusalNode):
             self._pending_at = float(self.params["fault.at"])
         return SetParametersResult(successful=True)
 
-    def _apply_pending(self) -> None:
-        if self._pending_faults is None or self._last_sample.t < self._pending_at - 1e-9:
+    def _time_base_now(self) -> float:
+        return self._last_sample.t if self.lockstep else self._now_s()
+
+    def _refuse_fault_at(self, at: float) -> str:
+        if at == 0.0:
+            return ""
+        now = self._time_base_now()
+        base = "sim time" if self.lockstep else "ROS time"
+        if not math.isfinite(at):
+            return f"fault.at: must be a finite time in s, got {at!r}"
+        if at < now - 1e-9:
+            return f"fault.at: {at:.6f} s is in the past (now {now:.6f} s {base}, the joint_states stamps)"
+        if at > now + FAULT_AT_HORIZON:
+            return (f"fault.at: {at:.6f} s is more than {FAULT_AT_HORIZON:g} s ahead of now ({now:.6f} s {base}, "
+                    "the joint_states stamps)")
+        return ""
+
+    def _apply_pending(self, t_now: float) -> None:
+        if self._pending_faults is None or t_now < self._pending_at - 1e-9:
             return
         with self._lock:
             new, self._pending_faults = self._pending_faults, None
-        if new != self.faults:
+            requested_at = self._pending_at
+        if new != self.faults and self.backend is not None:
             self.backend.set_faults(new)
             self.faults = new
-            self.fault_changed_at = self._last_sample.t
-            self.get_logger().info(f"faults changed at t={self._last_sample.t:.4f} s: {new}")
+            self.fault_changed_at = t_now
+            self._publish_fault_event(t_now, requested_at)
+            self.get_logger().info(f"faults changed at t={t_now:.4f} s: {new}")
 
-    # -- the loop -------------------------------------------------------------------------
-    def _on_command(self, msg: Float64) -> None:
-        u = float(msg.data)
+    def _publish_fault_event(self, t: float, requested_at: float) -> None:
+        values = {f: getattr(self.faults, f) for f in FAULT_FIELDS}
+        if values["sensor_stuck"] is None:
+            values["sensor_stuck"] = math.nan
+        values["requested_at"] = requested_at
+        st = msgs.status(msgs.FAULT_STATUS, msgs.OK, "faults applied", values, self.hardware_id)
+        self.pub_faults.publish(msgs.diagnostic_array(msgs.stamp(t), [st]))
+
+    # -- the loop -------------------------------------------------------------------------------
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_command(self, msg: JointState) -> None:
         self.commands += 1
+        if msg.name and msg.name[0] != msgs.JOINT_NAME:
+            self.foreign_commands += 1
+            return
+        if len(msg.effort) < 1:
+            self.bad_commands += 1
+            return
+        if not self.active:
+            return
+        st = (msg.header.stamp.sec, msg.header.stamp.nanosec)
         if self.lockstep:
-            if not self._awaiting_answer:
-                # Sample k is answered already: a second command (e.g. a controller's watchdog 0 V)
-                # must not advance the motor a step nobody measured.
+            if st != self._last_stamp:
+                # Not the answer to the sample last published (a second publisher, a late or
+                # repeated answer): stepping on it would move the motor a step nobody measured.
                 self.extra_commands += 1
                 return
-            self._awaiting_answer = False
+            self._last_stamp = (-1, -1)  # answered: a second answer is extra
+        else:
+            age = self._now_s() - (st[0] + st[1] * 1e-9)
+            if age > self.params["command_timeout"]:
+                self.stale_commands += 1  # computed from a sample too old to act on
+                return
+        u = float(msg.effort[0])
         if not math.isfinite(u):
             self.bad_commands += 1
             u = 0.0
-        lim = self.backend_u_max
+        lim = float(self.params["plant.u_max"])
         self._u = -lim if u < -lim else (lim if u > lim else u)
         self._last_cmd_wall = time.monotonic()
         self._first_cmd = True
         if self.lockstep:
-            self._drop_queued_commands()
-            self._step()
-            self._awaiting_answer = True
-
-    def _drop_queued_commands(self) -> None:
-        """Lock-step: this command answers the published sample; any already received behind it
-        (a watchdog 0 V, a second publisher) would step the motor without a measurement: drop, count."""
-        sub = self._cmd_sub
-        try:
-            with sub.handle:
-                while sub.handle.take_message(sub.msg_type, sub.raw) is not None:
-                    self.commands += 1
-                    self.extra_commands += 1
-        except Exception as exc:  # an rclpy without take_message: the flag above still holds
-            self.get_logger().warning(f"cannot drain queued commands: {exc}", once=True)
-
-    @property
-    def backend_u_max(self) -> float:
-        return float(self.params.get("plant.u_max", 2.5))
+            self._step(self._u, None)
 
     def _tick(self) -> None:
-        silent = time.monotonic() - self._last_cmd_wall
-        if not self._first_cmd or silent > self.params["command_timeout"]:
-            # The controller is gone (or not there yet): never hold its last command.
-            self._u = 0.0
-            self.timeout_ticks += 1
-            # Before the first command this is start-up (a WARN in diagnostics), not a timeout.
-            if self._first_cmd and silent > self.params["command_timeout"] and not self.timed_out:
-                self.timed_out = True
-                self.command_timeouts += 1
-                self.get_logger().error(f"no command for {silent:.3f} s (command_timeout "
-                                        f"{self.params['command_timeout']:g} s): applying 0 V")
-                self._publish_diagnostics()
-        elif self.timed_out:
-            self.timed_out = False
-            self.get_logger().info("commands resumed")
-        self._step()
+        now = time.monotonic()
+        elapsed = self.timing.tick(now)
+        u = 0.0
+        if self.active:
+            silent = now - self._last_cmd_wall
+            if self._first_cmd and silent > self.params["command_timeout"]:
+                self.timeout_ticks += 1
+                if not self.timed_out:
+                    self.timed_out = True
+                    self.command_timeouts += 1
+                    self.get_logger().error(f"no fresh command for {silent:.3f} s (command_timeout "
+                                            f"{self.params['command_timeout']:g} s): applying 0 V")
+            elif self._first_cmd:
+                if self.timed_out:
+                    self.timed_out = False
+                    self.get_logger().info("commands resumed")
+                u = self._u
+        be = self.backend
+        if self.is_sim and elapsed > self.params["sim_watchdog_s"]:
+            wd = self.params["sim_watchdog_s"]
+            be.step(u, wd)  # the rest of the stall at 0 V, as the bridge's watchdog would
+            self._step(0.0, elapsed - wd)
+        else:
+            self._step(u, elapsed)
+        if self.active and not self.is_sim and not getattr(be, "armed_wanted", True):
+            self._leave_active(f"rig disarmed: {be.disarm_reason}")
 
-    def _step(self) -> None:
-        self._apply_pending()
-        sample = self.backend.step(self._u)
+    def _step(self, u: float, dt: float | None) -> None:
+        be = self.backend
+        if be is None:
+            return
+        self._apply_pending(self._last_sample.t if self.lockstep else self._now_s())
+        sample = be.step(u, dt)
         self.steps += 1
         self._last_sample = sample
         self._publish(sample)
@@ -311,60 +540,91 @@ class DriverNode(NamedRefusalNode):
         js = self._js
         st = js.header.stamp
         if self.lockstep:
-            ns = round(sample.t * 1e9)
-            st.sec, st.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+            st.sec, st.nanosec = _ns(sample.t)
             c = self._clock_msg.clock
             c.sec, c.nanosec = st.sec, st.nanosec
             self.pub_clock.publish(self._clock_msg)
         else:
-            ns = self.get_clock().now().nanoseconds
-            st.sec, st.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
-        self._u_msg.data = float(sample.applied_voltage)
+            st.sec, st.nanosec = _ns(self._now_s())
+        self._last_stamp = (st.sec, st.nanosec)
+        applied = float(sample.applied_voltage) if math.isfinite(sample.applied_voltage) else 0.0
+        self._u_msg.data = applied
         self.pub_u.publish(self._u_msg)
         js.position[0] = float(sample.position)
         js.velocity[0] = float(sample.velocity) if sample.ok else math.nan
+        js.effort[0] = applied
         self.pub_js.publish(js)
         self._last_pub_wall = time.monotonic()
 
+    # -- diagnostics ----------------------------------------------------------------------------
+    def _on_diagnostics_timer(self) -> None:
+        if not self.lockstep and self._loop_timer is not None:
+            now = time.monotonic()
+            self.timing.window(now)
+            level, message = self.timing.health(now)
+            if level == msgs.ERROR and self.active:
+                self._leave_active(message)
+                return
+        self._publish_diagnostics()
+
     def _publish_diagnostics(self) -> None:
+        now = time.monotonic()
         s = self._last_sample
-        level, message = (msgs.OK, "running") if s.ok else (msgs.WARN, "backend reports an untrustworthy sample")
-        if self.lockstep and self.steps == 0:
-            message = "lock-step: waiting for the first command"
-        silent = time.monotonic() - self._last_cmd_wall
-        if self.timed_out:
+        silent = now - self._last_cmd_wall
+        level, message = msgs.OK, "running"
+        if self.lifecycle == "unconfigured":
+            level, message = (msgs.ERROR, self.config_error) if self.config_error else (msgs.WARN, "unconfigured")
+        elif self.trip:
+            level, message = msgs.ERROR, f"{self.trip}: 0 V, {self.lifecycle}"
+        elif self.lifecycle == "inactive":
+            level, message = msgs.WARN, "inactive: 0 V (activate to run)"
+        elif self.timed_out:
             level, message = msgs.ERROR, f"no command for {silent:.2f} s: 0 V"
+        elif self.lockstep and self.steps == 0:
+            level, message = msgs.WARN, "lock-step: waiting for the first command"
         elif not self.lockstep and not self._first_cmd:
             level, message = msgs.WARN, "waiting for the first command: 0 V"
+        elif not s.ok:
+            level, message = msgs.WARN, "backend reports an untrustworthy sample"
         values: dict[str, object] = {
-            "backend": self.params["backend"], "mode": "lockstep" if self.lockstep else "realtime",
-            "rate_hz": self.params["rate_hz"], "steps": self.steps, "t": s.t, "commands": self.commands,
-            "nonfinite_commands": self.bad_commands, "u_command": self._u, "applied_voltage": s.applied_voltage,
-            "velocity_rad_s": s.velocity, "fault_changed_at": self.fault_changed_at,
-            "extra_commands": self.extra_commands, "command_timeout": self.params["command_timeout"],
-            "command_timeouts": self.command_timeouts, "timeout_ticks": self.timeout_ticks,
-            "command_age_s": silent if self._first_cmd else math.nan,
+            "state": self.lifecycle, "backend": self.params["backend"],
+            "mode": "lockstep" if self.lockstep else "realtime", "steps": self.steps, "t": s.t,
+            "commands": self.commands, "nonfinite_or_malformed_commands": self.bad_commands,
+            "foreign_commands": self.foreign_commands, "stale_commands": self.stale_commands,
+            "u_command": self._u, "applied_voltage": s.applied_voltage, "velocity_rad_s": s.velocity,
+            "fault_changed_at": self.fault_changed_at, "extra_commands": self.extra_commands,
+            "command_timeout": self.params["command_timeout"], "command_timeouts": self.command_timeouts,
+            "timeout_ticks": self.timeout_ticks, "command_age_s": silent if self._first_cmd else math.nan,
+            "estop_latched": int(self.estopped),
         }
         for f in FAULT_FIELDS:
             values["fault." + f] = getattr(self.faults, f)
         health = getattr(self.backend, "health", None)
         if health is not None:
             link = health()
-            values.update({"link." + k: v for k, v in link.items()})
-            if link.get("state") != "up":
+            values.update({"link." + k: x for k, x in link.items()})
+            if link.get("state") != "up" and level != msgs.ERROR:
                 level, message = msgs.ERROR, f"serial link {link.get('state')}: {link.get('last_error', '')}"
-        now = msgs.stamp(s.t) if self.lockstep else self.get_clock().now().to_msg()
-        self.pub_diag.publish(msgs.diagnostic_array(now, [msgs.status("servo_fts: driver", level, message, values)]))
+        statuses = [msgs.status("servo_fts: driver", level, message, values, self.hardware_id)]
+        if not self.lockstep and self._loop_timer is not None:
+            t_level, t_message = self.timing.health(now)
+            statuses.append(msgs.status("servo_fts: driver loop", t_level, t_message, {
+                **self.timing.values(), "tolerance": self.timing_params.rate_tolerance,
+                "min_rate_fraction": self.timing_params.min_rate_fraction,
+                "overrun_s": self.timing_params.overrun_s}, self.hardware_id))
+        stamp = msgs.stamp(s.t) if self.lockstep else self.get_clock().now().to_msg()
+        self.pub_diag.publish(msgs.diagnostic_array(stamp, statuses))
 
     def destroy_node(self) -> None:
         try:
-            self.backend.close()
+            if self.backend is not None:
+                self.backend.close()
         finally:
             super().destroy_node()
 
 
 def main(args=None) -> None:
-    sys.exit(run_node(DriverNode, args))
+    raise SystemExit(run_node(DriverNode, args))
 
 
 if __name__ == "__main__":

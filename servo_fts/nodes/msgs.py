@@ -6,21 +6,49 @@ from collections.abc import Iterable, Sequence
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 JOINT_NAME = "pms_motor"
-SIGNAL_FIELDS = ("u", "s", "s_dot", "u_eq", "u_sw", "eta_hat", "x1", "x2", "r")
+# controller_signals fields (docs/ros.md has the equation of each, per law): s is the variable
+# the law drives to zero (sigma_dot for pid_sosmc/adftsmc2, sigma otherwise), sigma the surface;
+# eta_valid 1 when eta_hat is a trustworthy estimate; t_sample the stamp (s) of the answered
+# joint_states sample; dt the interval the law integrated (s); supervisor 0/1/2 = primary law,
+# fallback law, stopped at 0 V.
+SIGNAL_FIELDS = ("u", "s", "s_dot", "u_eq", "u_sw", "eta_hat", "x1", "x2", "r", "sigma", "eta_valid", "t_sample",
+                 "dt", "supervisor")
 SIGNAL_LABEL = ",".join(SIGNAL_FIELDS)
 
 # The control exchange (joint_states <-> voltage_command): reliable, so lock-step never loses a
-# step; shallow, because only the newest sample matters in real time.
+# step; depth 1 in real time would drop samples silently, so the depth stays 10 and the
+# controller itself skips samples older than its max_sample_age (docs/ros.md, "QoS").
 CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # Per-sample signals for recording: reliable and deep, so a recorder that lags a little loses nothing.
 SIGNAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+# Events a late joiner (a recorder, an analysis) must still get: transient local.
+EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
-OK, WARN, ERROR, STALE = 0, 1, 2, 3  # DiagnosticStatus levels as ints (the message field is one byte)
+# DiagnosticStatus levels as ints (the message field is one byte).
+OK, WARN, ERROR, STALE = (DiagnosticStatus.OK[0], DiagnosticStatus.WARN[0], DiagnosticStatus.ERROR[0],
+                          DiagnosticStatus.STALE[0])
 LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
+FAULT_STATUS = "servo_fts: fault"
+
+
+def command_msg() -> JointState:
+    """A voltage_command to reuse: effort[0] = V, header.stamp = the answered sample's stamp."""
+    msg = JointState()
+    msg.name = [JOINT_NAME]
+    msg.effort = [0.0]
+    return msg
+
+
+def worst(*levels: int) -> int:
+    """The most severe of diagnostic levels (STALE counts as worse than WARN, not than ERROR)."""
+    order = {OK: 0, WARN: 1, STALE: 2, ERROR: 3}
+    return max(levels, key=lambda lv: order.get(lv, 3))
 
 
 def stamp(t: float) -> Time:
@@ -34,7 +62,7 @@ def to_sec(t: Time) -> float:
 
 
 def status(name: str, level: int, message: str, values: dict[str, object],
-           hardware_id: str = "pms") -> DiagnosticStatus:
+           hardware_id: str = "sim") -> DiagnosticStatus:
     return DiagnosticStatus(
         level=bytes([level]), name=name, message=message, hardware_id=hardware_id,
         values=[KeyValue(key=k, value=_fmt(v)) for k, v in values.items()],

@@ -14,24 +14,56 @@ from dataclasses import MISSING, fields
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.lifecycle import LifecycleNode
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from servo_fts.core.params import specs_of
 
+_NUMBER_CHARS = set("0123456789+-.eE")
 
-class NamedRefusalNode(Node):
-    """A Node whose descriptor refusals (wrong type, out of range, read-only) start with the parameter name.
 
-    rclpy's own "Wrong parameter type" reason does not say which parameter was refused; in an
-    atomic set of many parameters that is useless to the caller.
+class NamedRefusalMixin:
+    """Parameter handling every servo_fts node shares (mixed into Node and LifecycleNode).
+
+    * Descriptor refusals (wrong type, out of range, read-only) start with the parameter name:
+      rclpy's own "Wrong parameter type" does not say which one, useless in an atomic set. This
+      overrides rclpy's `_apply_descriptor` (not public API); test_ros_params pins the behaviour,
+      so an rclpy that changes it fails loudly rather than silently losing the names.
+    * A number that arrives as a string for a DOUBLE parameter is taken as the number: `ros2
+      param set /controller adftsmc2.Y 1e-9` sends STRING "1e-9", because ros2cli reads values
+      through YAML 1.1, where a float needs a dot. Done in a pre-set callback (public API).
     """
+
+    def accept_numeric_strings(self) -> None:
+        self.add_pre_set_parameters_callback(self._numeric_strings)
+
+    def _numeric_strings(self, parameters: list[Parameter]) -> list[Parameter]:
+        out = []
+        for p in parameters:
+            if (p.type_ == Parameter.Type.STRING and self.has_parameter(p.name)
+                    and self.describe_parameter(p.name).type == ParameterType.PARAMETER_DOUBLE
+                    and p.value and len(p.value) < 40 and set(p.value.strip()) <= _NUMBER_CHARS):
+                try:
+                    p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+                except ValueError:
+                    pass  # refused by the type check, with the name
+            out.append(p)
+        return out
 
     def _apply_descriptor(self, parameter, descriptor=None, check_read_only=True):  # rclpy internal hook
         result = super()._apply_descriptor(parameter, descriptor, check_read_only)
         if not result.successful and not result.reason.startswith(parameter.name + ":"):
             result = SetParametersResult(successful=False, reason=f"{parameter.name}: {result.reason}")
         return result
+
+
+class NamedRefusalNode(NamedRefusalMixin, Node):
+    """A plain node with the shared parameter handling."""
+
+
+class ManagedNode(NamedRefusalMixin, LifecycleNode):
+    """A lifecycle (managed) node with the shared parameter handling."""
 
 
 def descriptor(description: str, ptype: int, low: float | None = None, high: float | None = None,

@@ -1,25 +1,89 @@
-"""What every node executable shares: spinning until a clean stop, and turning user errors into one line.
+"""What every node executable shares: a clean start (user errors in one line) and a clean stop.
 
-`run_node(factory)` is the body of each node's `main`; `spin(nodes)` runs nodes until Ctrl-C or
-SIGTERM and destroys them.
+`run_node(factory)` is the body of each node's `main`; `spin(nodes)` runs nodes until SIGINT or
+SIGTERM, then stops them safely and destroys them.
+
+Stopping: rclpy's own signal handler shuts the context down first, after which a node can no
+longer publish its last 0 V (the "publisher's context is invalid" tracebacks under launch). So
+the executables install their own SIGINT/SIGTERM handlers: the first signal ends the spin; every
+node's `safe_stop()` then runs while the context is still valid (the driver applies 0 V, the
+controller commands it); further signals (launch forwards a second SIGINT) are ignored while
+that happens; exit code 0.
+
+User errors (exit 2, one line on stderr, no traceback): arguments rclpy cannot parse, a missing
+or invalid params file, a parameter override of the wrong type or out of range, options that are
+neither ROS arguments nor the executable's own, and any ValueError a node raises at start.
 """
 
 from __future__ import annotations
 
 import gc
+import os
+import signal
 import sys
+from collections.abc import Callable, Sequence
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
+from rclpy.utilities import remove_ros_args
 
 PASS_THROUGH = ("use_sim_time",)  # rclpy's own parameters: not ours to refuse
+_MAX_ERROR = 300  # characters of an error message shown (a params file can make it huge)
 
 
-def spin(nodes, multithreaded: bool = False) -> None:
-    """Spin `nodes` until Ctrl-C / SIGTERM, then destroy them and shut rclpy down quietly."""
-    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+def one_line(exc: BaseException | str) -> str:
+    """The first line of an error, bounded: never an unbounded value on the user's terminal."""
+    text = str(exc).strip().splitlines()
+    line = text[0] if text else type(exc).__name__
+    return line if len(line) <= _MAX_ERROR else line[:_MAX_ERROR] + "..."
 
-    ex = MultiThreadedExecutor() if multithreaded else SingleThreadedExecutor()
+
+EXECUTORS = ("events", "single")
+EXECUTOR_ENV = "SERVO_FTS_EXECUTOR"  # override for comparisons (bench/bench_cpu.py): events | single
+_STOP_POLL_S = 0.1  # longest a stop request waits for the executor to return (s)
+
+
+def make_executor(multithreaded: bool = False):
+    """The executor every node process spins on (docs/ros.md, "CPU and executor").
+
+    rclpy's EventsExecutor (C++ event queue and timer manager, no wait set rebuilt per callback)
+    by default: it cuts a 1 kHz node's CPU to less than half of the SingleThreadedExecutor's.
+    `SERVO_FTS_EXECUTOR=single` selects the SingleThreadedExecutor.
+    """
+    if multithreaded:
+        from rclpy.executors import MultiThreadedExecutor
+
+        return MultiThreadedExecutor()
+    kind = os.environ.get(EXECUTOR_ENV, "events")
+    if kind not in EXECUTORS:
+        raise UserError(f"{EXECUTOR_ENV}: unknown executor {kind!r}, expected one of {EXECUTORS}")
+    if kind == "events":
+        from rclpy.experimental.events_executor import EventsExecutor
+
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
+def spin(nodes: Sequence, multithreaded: bool = False) -> None:
+    """Spin `nodes` until SIGINT / SIGTERM, then `safe_stop()` each, destroy them, shut rclpy down."""
+    stop: Future = Future()
+
+    def on_signal(signum, _frame) -> None:
+        if not stop.done():
+            stop.set_result(signum)
+
+    # The executor first: the EventsExecutor registers SIGINT/SIGTERM handlers of its own when
+    # created, and ours must be the ones in force.
+    try:
+        ex = make_executor(multithreaded)
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
     for n in nodes:
         ex.add_node(n)
     # Each 1 kHz period allocates a few short-lived messages; the cyclic collector's passes over
@@ -29,25 +93,64 @@ def spin(nodes, multithreaded: bool = False) -> None:
     gc.freeze()
     gc.set_threshold(20_000, 50, 100)
     try:
-        ex.spin()
+        # Python runs a signal handler only between bytecodes of the main thread, and a node
+        # whose peers are gone gets no callback to run it in: spin in bounded slices (no guard
+        # condition: the EventsExecutor does not support them). A slice costs nothing when idle.
+        while not stop.done():
+            ex.spin_once(timeout_sec=_STOP_POLL_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
+        for n in nodes:
+            stopper = getattr(n, "safe_stop", None)
+            if stopper is not None:
+                try:
+                    stopper()
+                except Exception as exc:  # stopping must reach every node and the shutdown
+                    print(f"{n.get_name()}: safe stop failed: {one_line(exc)}", file=sys.stderr)
+        ex.shutdown(timeout_sec=1.0)
         for n in nodes:
             n.destroy_node()
-        if rclpy.ok():
-            rclpy.try_shutdown()
+        rclpy.try_shutdown()
 
 
-def run_node(factory, args=None) -> int:
-    rclpy.init(args=args)
+def init(args: Sequence[str] | None, own_options: Sequence[str] = ()) -> list[str]:
+    """rclpy.init with our signal handling; returns the non-ROS arguments. Raises UserError."""
+    argv = list(sys.argv if args is None else args)
+    extra = remove_ros_args(argv)[1:]
+    unknown = [a for a in extra if a not in own_options]
+    if unknown:
+        raise UserError(f"unknown option {unknown[0]!r} (ROS arguments go after --ros-args)")
+    try:
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # _rclpy.RCLError: bad --ros-args or params file
+        raise UserError(f"cannot parse the ROS arguments: {one_line(exc)}") from None
+    return extra
+
+
+class UserError(Exception):
+    """A mistake of the person starting the executable: reported in one line, exit 2."""
+
+
+START_ERRORS = (UserError, ValueError, TypeError, FileNotFoundError, OSError, ParameterException)
+
+
+def run_node(factory: Callable[[], object], args: Sequence[str] | None = None) -> int:
+    """Start one node (user errors -> one line, exit 2), spin it, stop it cleanly (exit 0)."""
+    try:
+        init(args)
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for sig in (signal.SIGINT, signal.SIGTERM):  # a stop while starting: nothing to bring to 0 V yet
+        signal.signal(sig, lambda *_: sys.exit(0))
     try:
         node = factory()
-    except (ValueError, TypeError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    except START_ERRORS as exc:
+        print(f"error: {one_line(exc)}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
     spin([node])
     return 0
-
-
