@@ -26,7 +26,16 @@ from servo_fts.core.laws import LAW_NAMES
 from servo_fts.core.plant import PMSParams
 from servo_fts.core.plantfile import parse_assignments, plant_from_mapping, read_plant_file
 from servo_fts.core.rosyaml import read_yaml_bounded
-from servo_fts.core.tuning import EVALUATORS, OPTIMIZERS, SetScore, TuneOptions, make_evaluator, params_file_text, score
+from servo_fts.core.tuning import (
+    EVALUATORS,
+    OPTIMIZERS,
+    SearchSpace,
+    SetScore,
+    TuneOptions,
+    make_evaluator,
+    params_file_text,
+    score,
+)
 from servo_fts.core.tuning import tune as run_tune
 
 PROG = "tune"
@@ -48,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate-hz", type=float, dest="rate_hz", help="control rate [Hz] (default 1000)")
     p.add_argument("--duration", type=float, help="length of each run [s] (default 2)")
     p.add_argument("--u-limit", type=float, dest="u_limit", help="controller output limit [V] (default 2.5)")
-    p.add_argument("--budget", type=int, help="candidate gain sets to evaluate (default 300)")
+    p.add_argument("--budget", type=int, help="candidate gain sets to evaluate (default 240)")
     p.add_argument("--optimizer", choices=OPTIMIZERS, help="cma (CMA-ES, default) or de (differential evolution)")
     p.add_argument("--seed", type=int, help="optimiser seed (default 0)")
     p.add_argument("--workers", type=int, help="evaluation processes (default 2)")
@@ -105,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         opts = options_from(args)
         plant = plant_from(args)
         base = load_gain_set(args.base)[opts.law]
+        SearchSpace.around(opts.law, base, opts.span_decades, {n: (lo, hi) for n, lo, hi in opts.search})
         if args.out.suffix not in (".yaml", ".yml"):
             raise ValueError(f"--out: a params file ends in .yaml, got {args.out}")
         if args.out.is_dir():
@@ -144,6 +154,8 @@ def main(argv: list[str] | None = None) -> int:
         f"robustness: J_t, d_k, d_magnet +-{r.inertia_spread:g}/{r.damping_spread:g}/{r.magnet_spread:g}, "
         f"set points {list(r.setpoints)}, eta {list(r.etas)} from t = {r.eta_at:g} s, "
         f"{r.n_train} training / {r.n_holdout} held-out cases, {opts.duration:g} s runs",
+        *([f"{res.refused} better candidate(s) refused by the controller's gain check, first: {res.refusal}"]
+          if res.refused else []),
         "cost (docs/tuning.md), lower is better:",
         *table.splitlines(),
     ]

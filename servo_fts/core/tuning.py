@@ -54,6 +54,7 @@ from servo_fts.core.simulator import simulate
 FAIL_COST = 10.0  # cost of a run that fails (non-finite) and the cap of any run's cost
 SS_WINDOW = 0.5  # s, the steady-state window of the metrics
 OPTIMIZERS = ("cma", "de")
+TOP_K = 32  # best candidates kept, in case the best is refused by the node's gain check
 
 # Continuous gains searched per law. ADFTSMC-2's surface kd s^2 + kp s + ki is fixed in scale by
 # kd (scaling kd, kp, ki, H and p2 together leaves the loop unchanged), so kd stays put.
@@ -397,7 +398,7 @@ class TuneOptions:
     rate_hz: float = field(default=1000.0, metadata=spec("Hz", 1.0, 1e5, "control rate"))
     duration: float = field(default=2.0, metadata=spec("s", 0.6, 60.0, "length of each run"))
     u_limit: float = field(default=2.5, metadata=spec("V", 0.01, 2.5, "controller output limit"))
-    budget: int = field(default=300, metadata=spec("1", 10, 1_000_000, "candidate gain sets evaluated"))
+    budget: int = field(default=240, metadata=spec("1", 10, 1_000_000, "candidate gain sets evaluated"))
     span_decades: float = field(default=1.0, metadata=spec("1", 0.05, 6.0, "search base/10^span .. base*10^span"))
     seed: int = field(default=0, metadata=spec("1", 0, 2**31 - 1, "optimiser seed"))
     workers: int = field(default=2, metadata=spec("1", 1, 256, "evaluation processes"))
@@ -486,6 +487,7 @@ class _Tracker:
     best_x: np.ndarray | None = None
     best_f: float = math.inf
     history: list[float] = field(default_factory=list)  # best-so-far after each evaluation
+    top: list[tuple[float, int, np.ndarray]] = field(default_factory=list)  # the TOP_K best (cost, order, x)
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
         X = np.atleast_2d(np.asarray(X, float))
@@ -498,6 +500,8 @@ class _Tracker:
             if v < self.best_f:
                 self.best_f, self.best_x = float(v), np.array(x)
             self.history.append(self.best_f)
+            if len(self.top) < TOP_K or v < self.top[-1][0]:
+                self.top = sorted([*self.top, (float(v), self.evaluations, np.array(x))], key=lambda e: e[:2])[:TOP_K]
         if self.progress is not None:
             self.progress(self.evaluations, self.best_f)
         return f
@@ -549,9 +553,20 @@ class TuneResult:
     train_cost: float
     base_train_cost: float
     evaluations: int
-    history: tuple[float, ...]
+    history: tuple[float, ...]  # best training cost after each evaluation
     optimizer: str
     seconds: float
+    refused: int = 0  # better candidates the node's gain check refused (the result is the best it accepts)
+    refusal: str = ""  # why the first of them was refused
+
+
+def gain_check(opts: TuneOptions, plant: PMSParams, gains: Any) -> str:
+    """'' when the controller node accepts `gains` (its `gain_check`: hold the model it uses at
+    this rate, servo_fts.core.supervisor.check_gains), else why not."""
+    from servo_fts.core.supervisor import check_gains
+
+    model = PMSParams() if opts.model == "default" else plant
+    return check_gains(opts.law, gains, model, opts.rate_hz, opts.u_limit)
 
 
 def tune(opts: TuneOptions, plant: PMSParams, base: Any, evaluator: Evaluator,
@@ -569,8 +584,20 @@ def tune(opts: TuneOptions, plant: PMSParams, base: Any, evaluator: Evaluator,
     t0 = time.perf_counter()
     (_cma if opts.optimizer == "cma" else _de)(track, x0, opts.seed)
     base_cost = track.history[0] if opts.optimizer == "cma" else float(objective(x0[None, :])[0])
-    return TuneResult(opts.law, space.gains(track.best_x), track.best_f, base_cost, track.evaluations,
-                      tuple(track.history), opts.optimizer, time.perf_counter() - t0)
+    # The best candidate the node will accept; the base gains if it accepts none of the best.
+    refused, first_reason = 0, ""
+    chosen, chosen_f = base, base_cost
+    for f, _, x in track.top:
+        if f >= base_cost:
+            break
+        why = gain_check(opts, plant, space.gains(x))
+        if not why:
+            chosen, chosen_f = space.gains(x), f
+            break
+        refused += 1
+        first_reason = first_reason or why
+    return TuneResult(opts.law, chosen, chosen_f, base_cost, track.evaluations, tuple(track.history),
+                      opts.optimizer, time.perf_counter() - t0, refused, first_reason)
 
 
 @dataclass(frozen=True)
