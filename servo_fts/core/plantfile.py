@@ -20,16 +20,17 @@ PLANT_FIELDS = tuple(f.name for f in fields(PMSParams))
 def plant_from_mapping(values: Any, base: PMSParams | None = None, where: str = "plant") -> PMSParams:
     if not isinstance(values, dict):
         raise ValueError(f"{where}: expected a mapping of plant parameters, got {type(values).__name__}")
+    sep = " " if where.startswith("--") else "."  # plant.J_t, but --plant-param J_t
     unknown = sorted(str(k) for k in values if k not in PLANT_FIELDS)
     if unknown:
-        raise ValueError(f"{where}.{unknown[0]}: unknown plant parameter, expected one of {sorted(PLANT_FIELDS)}")
+        raise ValueError(f"{where}{sep}{unknown[0]}: unknown plant parameter, expected one of {sorted(PLANT_FIELDS)}")
     for k, v in values.items():
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ValueError(f"{where}.{k}: expected a number, got {v!r}")
+            raise ValueError(f"{where}{sep}{k}: expected a number, got {v!r}")
     try:
         return replace(base or PMSParams(), **{k: float(v) for k, v in values.items()})
     except ValueError as exc:
-        raise ValueError(f"{where}.{exc}") from None
+        raise ValueError(f"{where}{sep}{exc}") from None
 
 
 def read_plant_file(path: str | Path, base: PMSParams | None = None) -> PMSParams:

@@ -519,6 +519,16 @@ def _check_options(a: argparse.Namespace) -> None:
             raise ValueError(f"{name}: must be a finite number in [{lo:g}, {hi:g}], got {v}")
 
 
+def _plant_of(path: str | None, assignments: list[str]) -> PMSParams:
+    """The emulated rig's plant: a rig that is not the default motor (own-rig workflow, docs/tuning.md)."""
+    from servo_fts.core.plantfile import parse_assignments, plant_from_mapping, read_plant_file
+
+    plant = read_plant_file(path) if path is not None else PMSParams()
+    if assignments:
+        plant = plant_from_mapping(parse_assignments(assignments), plant, where="--plant-param")
+    return plant
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = StrictParser(prog="bridge_emulator", description=__doc__.split("\n\n")[0])
     ap.add_argument("--link", help="create this symlink to the pty slave (re-pointed after a vanish); an existing "
@@ -536,14 +546,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--split", action="store_true", help="write replies in small pieces (short reads)")
     ap.add_argument("--vanish-s", type=float, default=1.0, help="how long SIGUSR2 makes the device vanish")
     ap.add_argument("--duration", type=float, default=None, help="exit after this many seconds")
+    ap.add_argument("--plant-file", help="the emulated motor's parameters: a plant file (identify --out, or a "
+                    "mapping of PMSParams fields); default: the default plant")
+    ap.add_argument("--plant-param", action="append", default=[], metavar="NAME=VALUE",
+                    help="one plant parameter of the emulated motor (repeatable), e.g. --plant-param J_t=6.9e-4")
     a = parse_strict(ap, argv)
     try:
         _check_options(a)
-    except ValueError as exc:
+        params = _plant_of(a.plant_file, a.plant_param)
+    except (ValueError, FileNotFoundError) as exc:
         return usage_error("bridge_emulator", str(exc))
     cfg = EmulatorConfig(period_us=a.period_us, lockstep=a.lockstep, heartbeat_ms=a.heartbeat_ms,
                          tacho_v_per_krpm=a.tacho_v_per_krpm, amp_gain=a.amp_gain, offset_v=a.offset_v,
-                         encoder_cpr=a.encoder_cpr, seed=a.seed)
+                         encoder_cpr=a.encoder_cpr, seed=a.seed, params=params)
     try:
         emu = BridgeEmulator(cfg, link=a.link)
     except LinkPathError as exc:
