@@ -7,28 +7,47 @@
   <maintainer email="servo-fts@example.org">servo_fts developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every key below is a Jazzy rosdep key, checked against ros/rosdistro at the commit recorded
+       in test/data/rosdep_keys.yaml (test/test_packaging.py keeps the two in step). -->
+
+  <!-- ROS packages (jazzy/distribution.yaml) -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>std_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ros2launch</exec_depend>
+  <exec_depend>diagnostic_aggregator</exec_depend>
+
+  <!-- system Python packages (rosdep/python.yaml) -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-serial</exec_depend>
-  <exec_depend>python3-mcap-pip</exec_depend>
-  <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
-  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- The MCAP writer needs the PyPI package `mcap`, which has no rosdep key; the key
+       mcap-ros2-support (pip) installs mcap-ros2-support, which requires mcap, so this one key
+       brings both (pip, as rosdep installs every *-pip style key). -->
+  <exec_depend>mcap-ros2-support</exec_depend>
 
   <test_depend>ament_copyright</test_depend>
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>python3-hypothesis</test_depend>
-  <test_depend>python3-control-pip</test_depend>
+  <!-- rosbags: the independent bag reader the bag tests cross-check against (pip) -->
+  <test_depend>python3-rosbags-pip</test_depend>
+  <!-- python-control (bench/bench_core.py only, not a test) has the key python-control-pip, but
+       no test needs it: bench dependencies are in requirements.txt, not here. -->
 
   <export>
     <build_type>ament_python</build_type>

@@ -12,14 +12,16 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
     ],
     install_requires=["setuptools"],
+    # (tests_require is deprecated; the test dependencies are package.xml test_depends, and this extra)
+    extras_require={"test": ["pytest"]},
     zip_safe=True,
     maintainer="servo_fts developers",
     maintainer_email="servo-fts@example.org",
     description="Fault-tolerant sliding-mode speed control of a DC servo motor (PMS), ROS 2 Jazzy.",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={
         "console_scripts": [
             # ROS-free core tools
