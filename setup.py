@@ -29,6 +29,7 @@ setup(
             "campaign = servo_fts.cli.campaign:main",
             "identify = servo_fts.cli.identify:main",
             "tune = servo_fts.cli.tune:main",
+            "robustness = servo_fts.cli.robustness:main",
             # ROS 2 nodes
             "driver = servo_fts.nodes.driver:main",
             "controller = servo_fts.nodes.controller:main",

@@ -403,14 +403,22 @@ def simulate_chunk(spec: BatchSpec) -> BatchResult:
     truth_p = _ArrayParams(truth)
     has_ripple = bool(np.any(truth["ripple_torque"] != 0.0))
     faults_now = _ArrayGains(fcur)  # the fault fields the actuator reads, updated in place at the switch
+
+    def everywhere(name: str, value: float) -> bool:
+        return bool(np.all(f0[name] == value) and np.all(f1[name] == value))
+
+    healthy_sensor = everywhere("sensor_gain", 1.0) and everywhere("sensor_bias", 0.0)
+    plain_actuator = (everywhere("actuator_effectiveness", 1.0) and bool(np.all(truth["dead_zone"] == 0.0))
+                      and bool(np.all(truth["u_max"] >= u_limit)))
+    switch_steps = {int(v) for v in k_sw[np.isfinite(k_sw) & (k_sw > 0)].tolist()}
     # Recording: what the metrics need, plus the traces asked for.
     need = {"y", "u"} | ({"eta_hat"} if entry.cls.has_estimator else set()) | set(spec.record)
     rec = {k: np.empty((n, N)) for k in need}
     r = r1 if not steps_ref else None
     for k in range(n):
         t = k * dt
-        sw = k_sw == k
-        if k > 0 and sw.any():
+        if k in switch_steps:
+            sw = k_sw == k
             for i, arr in enumerate((a00, a01, a10, a11, b00, b01, b10, b11)):
                 arr[sw] = c1[sw, i]
             for name in FAULT_FIELDS:
@@ -423,6 +431,8 @@ def simulate_chunk(spec: BatchSpec) -> BatchResult:
             raw = fcur["sensor_gain"] * speed + fcur["sensor_bias"] + noise[np.minimum(k_noise, n - 1), cols]
             raw = np.where(stuck, fcur["sensor_stuck"], raw)
             k_noise += ~stuck
+        elif healthy_sensor:  # 1 x speed + 0 is speed: the same number, two array operations fewer
+            raw = speed + noise[k]
         else:
             raw = fcur["sensor_gain"] * speed + fcur["sensor_bias"] + noise[k]
         if quantise:
@@ -439,7 +449,8 @@ def simulate_chunk(spec: BatchSpec) -> BatchResult:
             u_cmd = np.where(k >= delay, u_cmd, 0.0)
         else:
             u_cmd = u
-        ua = actuator_output(u_cmd, truth_p, faults_now, ARRAY)
+        # A healthy actuator without dead zone, within its range, passes u through unchanged.
+        ua = u_cmd if plain_actuator else actuator_output(u_cmd, truth_p, faults_now, ARRAY)
         tau = disturbance_torque(truth_p, t_plant, ARRAY) if has_ripple else 0.0
         w_next = a00 * w + a01 * cur + b00 * ua + b01 * tau
         cur = a10 * w + a11 * cur + b10 * ua + b11 * tau

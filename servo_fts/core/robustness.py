@@ -21,7 +21,7 @@ import itertools
 import math
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -167,6 +167,11 @@ class Sweep:
         if not isinstance(axes_d, dict) or not axes_d:
             raise ValueError("axes: expected a mapping of batch value keys to axis definitions")
         axes = tuple(Axis.from_dict(str(k), v) for k, v in axes_d.items())
+        ss_window = _number("ss_window", d.get("ss_window", 0.5))
+        settle_band = _number("settle_band", d.get("settle_band", 0.02))
+        sweep = Sweep(tuple(laws), gain_set, scenario, mode, samples, repeats, seed, axes, None, ss_window,
+                      settle_band, str(d.get("description", "")))
+        sweep.spec(laws[0])  # validates the scenario, the axes' keys and ranges against the first law
         heat = d.get("heatmap")
         if heat is None:
             heatmap = (axes[0].key, axes[1].key) if len(axes) >= 2 else None
@@ -177,11 +182,7 @@ class Sweep:
                 if h not in axes_d:
                     raise ValueError(f"heatmap: {h!r} is not one of the axes {list(axes_d)}")
             heatmap = (str(heat[0]), str(heat[1]))
-        ss_window = _number("ss_window", d.get("ss_window", 0.5))
-        settle_band = _number("settle_band", d.get("settle_band", 0.02))
-        sweep = Sweep(tuple(laws), gain_set, scenario, mode, samples, repeats, seed, axes, heatmap, ss_window,
-                      settle_band, str(d.get("description", "")))
-        sweep.spec(laws[0])  # validates the scenario, the axes' keys and ranges against the first law
+        sweep = replace(sweep, heatmap=heatmap)
         n = sweep.n_runs * len(laws)
         if n > MAX_RUNS:
             raise ValueError(f"axes: {n} runs in all, more than {MAX_RUNS}; fewer points or samples")
