@@ -3,6 +3,7 @@
 // every chunk. Built with AddressSanitizer/UBSan when the compiler has them (build_firmware.sh).
 //
 //   fuzz_core --seed N --frames N     generate and check; prints one summary line, exit 0 / 1
+//             [--self-check]          ...with 1 % of the resync markers broken: must exit 1
 //   fuzz_core --decode                read chunks (u16 LE length + bytes) on stdin, print every
 //                                     frame and the parser counters (the differential test
 //                                     against the Python Decoder feeds both the same chunks)
@@ -115,7 +116,7 @@ std::vector<uint8_t> badUnit(Rng& r, uint8_t seq, const std::vector<uint8_t>& fo
   }
 }
 
-int runFuzz(uint64_t seed, uint64_t frames) {
+int runFuzz(uint64_t seed, uint64_t frames, bool selfCheck) {
   Rng r(seed);
   MockIO io;
   pms::BridgeConfig cfg = pms::defaultConfig();
@@ -139,6 +140,8 @@ int runFuzz(uint64_t seed, uint64_t frames) {
     }
     std::vector<uint8_t> unit = isBad ? badUnit(r, seq, marker) : validFrame(r, seq, true);
     if (isBad) seq = mseq;
+    // --self-check breaks the markers after the generator has used them: the checks must then fail.
+    if (selfCheck && isBad && r.below(100) == 0) marker[marker.size() - 1] ^= 0x01;
     std::vector<uint8_t> all = unit;
     all.insert(all.end(), marker.begin(), marker.end());
     const uint32_t rejBefore = br.parser().crcErrors + br.parser().badHeaders + br.parser().garbageBytes;
@@ -220,9 +223,14 @@ int runDecode() {
 
 int main(int argc, char** argv) {
   uint64_t seed = 1, frames = 100000;
+  bool selfCheck = false;
   for (int i = 1; i < argc; i++) {
     std::string a = argv[i];
     if (a == "--decode") return runDecode();
+    if (a == "--self-check") {
+      selfCheck = true;
+      continue;
+    }
     if (i + 1 >= argc) {
       fprintf(stderr, "fuzz_core: missing value for %s\n", a.c_str());
       return 2;
@@ -240,5 +248,5 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
-  return runFuzz(seed, frames);
+  return runFuzz(seed, frames, selfCheck);
 }
