@@ -357,7 +357,7 @@ class InProcessDriver:
                  command: str = "/voltage_command", signals: bool = False,
                  signals_topic: str = "/controller_signals"):
         from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64, Float64MultiArray
+        from std_msgs.msg import Float64MultiArray
 
         from servo_fts.backends import SimBackend
         from servo_fts.nodes.msgs import SIGNAL_QOS
@@ -367,7 +367,7 @@ class InProcessDriver:
         self._JointState = JointState
         self._cond = threading.Condition()
         self._answers: list[dict[str, float]] = []  # every controller_signals message, in order
-        self.commands = client.subscribe(command, Float64, transform=lambda m: float(m.data))
+        self.commands = client.subscribe(command, JointState, transform=lambda m: float(m.effort[0]))
         self.signals: list[dict[str, float]] | None = [] if signals else None
         self._signals_topic = signals_topic
         client.node.create_subscription(Float64MultiArray, signals_topic, self._on_signals, SIGNAL_QOS)
@@ -392,6 +392,7 @@ class InProcessDriver:
         js.name = [JOINT_NAME]
         js.position = [float(self.sample.position)]
         js.velocity = [float(self.sample.velocity if velocity is None else velocity)]
+        js.effort = [float(self.sample.applied_voltage)]
         return js
 
     def wait_connected(self, timeout: float = 20.0) -> None:

@@ -15,8 +15,10 @@ CTRL_DIAG = "servo_fts: controller"
 
 def test_limit_nan_and_timeout_with_a_forged_driver(tmp_path):
     with RosHarness(tmp_path) as h:
-        h.start("controller", {"controller_type": "adftsmc2", "setpoint_rpm": 3500.0, "u_limit": 1.2,
-                               "feedback_timeout": 0.1, "diagnostics_period_s": 0.1}, installed=False)
+        # (The supervisor would rightly hand an unreachable set point to the fallback: not this test's subject.)
+        h.start("controller", {"controller_type": "adftsmc2", "setpoint_rpm": 3500.0, "u_limit": 1.2, "max_sample_age": 0.0,
+                               "supervisor.enabled": False, "feedback_timeout": 0.1, "diagnostics_period_s": 0.1},
+                installed=False)
         diag = h.client.subscribe("/diagnostics", DiagnosticArray)
         drv = InProcessDriver(h.client)
         drv.wait_connected()
@@ -73,7 +75,7 @@ def test_killed_driver_is_picked_up_again_without_restarting_the_controller(tmp_
                                       "diagnostics_period_s": 0.1}, installed=False)
         drv = h.start("driver", installed=False)
         js = h.client.subscribe("/joint_states", JointState)
-        cmd = h.client.subscribe("/voltage_command", Float64, transform=lambda m: m.data)
+        cmd = h.client.subscribe("/voltage_command", JointState, transform=lambda m: m.effort[0])
         diag = h.client.subscribe("/diagnostics", DiagnosticArray)
         reached = lambda: len(js) > 10 and abs(speed_rpm(js.last()) - 1000.0) < 15.0  # noqa: E731
         h.client.wait_for(reached, 30, "1000 rpm", procs=[ctrl, drv])

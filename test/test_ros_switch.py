@@ -19,7 +19,8 @@ SETPOINT = 1000.0
 @pytest.fixture
 def loop(tmp_path):
     with RosHarness(tmp_path) as h:
-        h.ctrl = h.start("controller", {"controller_type": "pi", "setpoint_rpm": SETPOINT, "feedback_timeout": 10.0},
+        h.ctrl = h.start("controller", {"controller_type": "pi", "setpoint_rpm": SETPOINT, "feedback_timeout": 10.0,
+                                        "max_sample_age": 0.0},
                          installed=False)
         h.drv = InProcessDriver(h.client, signals=True)
         h.drv.wait_connected()

@@ -222,7 +222,8 @@ def check_gains(law: str, gains: Any, plant: PMSParams, rate_hz: float, u_limit:
     """'' when `gains` hold the nominal plant at the configured rate, else why not (one line).
 
     The check every gain change passes before it reaches a motor: a run of the nominal model
-    (noise, measurement filter, input limit) from rest to the set point, then the full magnet
+    (noise, measurement filter, input limit) from rest to the set point (1200 rpm, or 70 % of the
+    unloaded speed at u_limit where that is less), then the full magnet
     load (eta = 1) switched on at 1.5 s for 1 s. Refused: any loss-of-control verdict of the
     supervisor in either phase; unloaded, a speed not within 5 % of the set point over
     1.3-1.5 s, or a steady state that sits at the input limit more than 20 % of the time
@@ -232,7 +233,8 @@ def check_gains(law: str, gains: Any, plant: PMSParams, rate_hz: float, u_limit:
     from servo_fts.core.scenario import Scenario
     from servo_fts.core.simulator import simulate
 
-    r = setpoint_rpm if abs(setpoint_rpm) >= 300.0 else 1200.0
+    # The thesis's set point, or less where u_limit cannot hold it: 70 % of the unloaded speed at u_limit.
+    r = min(abs(setpoint_rpm), 0.7 * plant.dc_gain_rpm_per_volt(0.0) * u_limit)
     sc = Scenario.from_dict({"law": law, "reference": r, "duration": 2.5, "rate_hz": rate_hz, "u_limit": u_limit,
                              "faults": {"events": [{"t": 1.5, "name": "eta", "value": 1.0}]}})
     try:

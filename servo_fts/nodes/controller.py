@@ -167,8 +167,9 @@ class ControllerNode(ManagedNode):
         v["handover_tau"] = declare(self, "handover_tau", ControllerConfig().handover_tau, descriptor(
             "decay time of the residual voltage step after a law/gain switch [s]", P.PARAMETER_DOUBLE, 0.0, 10.0))
         self.max_age = declare(self, "max_sample_age", 0.05, descriptor(
-            "real time: a joint_states sample older than this when it arrives is skipped [s]", P.PARAMETER_DOUBLE,
-            1e-4, 10.0, read_only=True))
+            "real time: a joint_states sample older than this when it arrives is skipped; 0 = no age check (a "
+            "driver whose stamps are not ROS time, e.g. a test harness without /clock) [s]", P.PARAMETER_DOUBLE,
+            0.0, 10.0, read_only=True))
         self.max_speed = declare(self, "max_speed_rpm", 6000.0, descriptor(
             "a measured speed beyond this is implausible (no-load maximum 4050 rpm) [rpm]", P.PARAMETER_DOUBLE,
             100.0, 1e5, read_only=True))
@@ -258,6 +259,9 @@ class ControllerNode(ManagedNode):
         return SUCCESS
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
+        # A sample seen while inactive was not answered: a lock-step driver's re-publication of it
+        # must get its answer (how `experiment --launch` starts a recorded loop at sample 0).
+        self._last_stamp = None
         self._handover = True
         self._pending_rearm = True
         self.tripped = False
@@ -397,7 +401,7 @@ class ControllerNode(ManagedNode):
             else:
                 self.c["out_of_order"] += 1  # two sources, or a late duplicate: never step backwards
                 return
-        if not sim:
+        if not sim and self.max_age > 0.0:
             age = self.get_clock().now().nanoseconds * 1e-9 - t
             self.ages.add(age)
             if age > self.max_age:
@@ -542,9 +546,9 @@ class ControllerNode(ManagedNode):
         elif self.ambiguous:
             level, message = msgs.ERROR, self.ambiguous + ": output 0 V"
         elif self.tripped:
-            level, message = msgs.ERROR, f"no valid feedback for {silent:.2f} s: output 0 V"
+            level, message = msgs.ERROR, f"no feedback (none valid) for {silent:.2f} s: output 0 V"
             if self._sim_time():
-                message = f"no valid feedback for {silent:.2f} s (sim time: no 0 V published)"
+                message = f"no feedback (none valid) for {silent:.2f} s (sim time: no 0 V published)"
         elif mode == Mode.STOPPED:
             level, message = msgs.ERROR, f"stopped at 0 V: the fallback lost control too ({self.sc.supervisor.reason})"
         elif mode == Mode.FALLBACK:

@@ -1,0 +1,214 @@
+"""The controller and driver nodes' input handling, driven in-process by calling their callbacks.
+
+No DDS timing is involved: each test builds the node in its own rclpy context and feeds it the
+messages a hostile or broken system would send, then reads what the node decided. What crosses
+processes (a second driver, lifecycle services, signals) is tested in test_ros_managed.py.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+from servo_fts.core.plant import RPM_PER_RAD_S
+from servo_fts.core.supervisor import Mode
+from servo_fts.nodes.msgs import JOINT_NAME, stamp
+
+
+@pytest.fixture
+def ctx():
+    c = Context()
+    rclpy.init(context=c, args=["test"])
+    yield c
+    rclpy.try_shutdown(context=c)
+
+
+def controller(ctx, **params):
+    from servo_fts.nodes.controller import ControllerNode
+
+    overrides = [Parameter(k, value=v) for k, v in {"max_sample_age": 0.0, "setpoint_rpm": 1000.0, **params}.items()]
+    return ControllerNode(context=ctx, parameter_overrides=overrides)
+
+
+class Feeder:
+    """Plays a lock-step driver into the node's callback: the core plant, one answer per sample."""
+
+    def __init__(self, node):
+        from servo_fts.backends import SimBackend
+
+        self.node = node
+        self.be = SimBackend()
+        self.sample = self.be.read()
+        self.k = 0
+
+    def msg(self, velocity=None, name=(JOINT_NAME,), effort=True):
+        js = JointState()
+        js.header.stamp = stamp(self.sample.t)
+        js.name = list(name)
+        if isinstance(velocity, list):
+            js.velocity = velocity
+        else:
+            js.velocity = [float(self.sample.velocity if velocity is None else velocity)] * len(name)
+        js.effort = [float(self.sample.applied_voltage)] * len(name) if effort else []
+        return js
+
+    def step(self, **kw) -> float:
+        self.node._on_joint_states(self.msg(**kw))
+        u = self.node._last_u
+        self.sample = self.be.step(u)
+        return u
+
+    def run(self, seconds: float) -> None:
+        for _ in range(round(seconds * 1000)):
+            self.step()
+
+
+def speed(f: Feeder) -> float:
+    return f.sample.velocity * RPM_PER_RAD_S
+
+
+@pytest.mark.parametrize("law", ["adftsmc2", "pid_sosmc", "smc_sign", "pi"])
+@pytest.mark.parametrize("spike", [1e10 / RPM_PER_RAD_S, 1e300, 5000.0 / RPM_PER_RAD_S])
+def test_one_absurd_sample_does_not_steer_the_motor(ctx, law, spike):
+    node = controller(ctx, controller_type=law)
+    f = Feeder(node)
+    f.run(1.0)
+    before = node._last_u
+    u = f.step(velocity=spike)
+    assert u == before  # held, not acted on
+    f.run(1.5)
+    assert abs(speed(f) - 1000.0) < 20.0, speed(f)
+    assert node.c["implausible"] == 1 and node.sc.mode == Mode.PRIMARY
+    node.destroy_node()
+
+
+def test_a_stuck_absurd_reading_holds_then_times_out_to_zero(ctx):
+    node = controller(ctx, feedback_timeout=0.05)
+    f = Feeder(node)
+    f.run(1.0)
+    for _ in range(30):
+        f.step(velocity=1e10 / RPM_PER_RAD_S)  # fault.sensor_stuck = 1e10 for 30 ms: held
+    f.run(1.0)
+    assert abs(speed(f) - 1000.0) < 20.0
+    assert node.c["implausible"] == 30
+    node.destroy_node()
+
+
+def test_a_consistent_jump_is_reacquired_as_a_sensor_offset(ctx):
+    node = controller(ctx, controller_type="pi")
+    f = Feeder(node)
+    f.run(1.0)
+    # A sensor bias fault: every sample 2000 rpm higher from now on (the rate bound, 5e4 rpm/s, would
+    # admit that only after 40 ms; it is reacquired after reacquire_samples = 20 ms of consistency).
+    offset = 2000.0 / RPM_PER_RAD_S
+    held = [f.step(velocity=f.sample.velocity + offset) for _ in range(node.reacquire)]
+    assert len(set(held[:-1])) == 1  # held until the new level was consistent reacquire_samples times
+    assert node.c["reacquired"] == 1
+
+
+@pytest.mark.parametrize(("kw", "counter"), [
+    ({"name": ("other_robot_joint",)}, "foreign"),
+    ({"name": (JOINT_NAME,), "velocity": []}, "malformed"),
+    ({"name": (JOINT_NAME, "other"), "velocity": [10.0]}, "malformed"),
+])
+def test_messages_that_are_not_this_motor_are_ignored(ctx, kw, counter):
+    node = controller(ctx)
+    f = Feeder(node)
+    f.run(0.2)
+    steps = node.c["steps"]
+    node._on_joint_states(f.msg(**kw))
+    assert node.c["steps"] == steps and node.c[counter] == 1
+
+
+def test_a_sample_from_the_past_is_never_stepped(ctx):
+    node = controller(ctx)
+    f = Feeder(node)
+    f.run(0.5)
+    old = f.msg()
+    old.header.stamp = stamp(f.sample.t - 0.2)
+    steps = node.c["steps"]
+    node._on_joint_states(old)
+    assert node.c["steps"] == steps and node.c["out_of_order"] == 1
+
+
+def test_outputs_carry_the_stamp_of_their_sample(ctx):
+    node = controller(ctx)
+    f = Feeder(node)
+    f.run(0.1)
+    m = f.msg()
+    node._on_joint_states(m)
+    assert (node._u_msg.header.stamp.sec, node._u_msg.header.stamp.nanosec) == (m.header.stamp.sec,
+                                                                                 m.header.stamp.nanosec)
+    sig = dict(zip(node._sig_msg.layout.dim[0].label.split(","), node._sig_msg.data, strict=True))
+    assert sig["t_sample"] == pytest.approx(f.sample.t, abs=1e-9) and sig["dt"] == pytest.approx(1e-3)
+
+
+def test_second_order_laws_publish_sigma_dot_as_s(ctx):
+    node = controller(ctx, controller_type="adftsmc2")
+    f = Feeder(node)
+    f.run(0.3)
+    sig = dict(zip(node._sig_msg.layout.dim[0].label.split(","), node._sig_msg.data, strict=True))
+    last = node.sc.ctrl.last_output
+    assert sig["s"] == last.s_dot and sig["sigma"] == last.s
+
+
+def test_unstable_gains_are_refused_and_the_fallback_catches_a_law_that_loses_control(ctx):
+    node = controller(ctx, controller_type="adftsmc2", setpoint_rpm=1500.0)
+    res = node.set_parameters([Parameter("adftsmc2.p1", value=0.0)])[0]
+    assert not res.successful and res.reason.startswith("adftsmc2: gains refused") and "wrong-way" in res.reason
+    node.destroy_node()
+    node = controller(ctx, controller_type="adftsmc2", setpoint_rpm=1500.0, gain_check=False)
+    assert node.set_parameters([Parameter("adftsmc2.p1", value=0.0)])[0].successful  # accepted: check off
+    f = Feeder(node)
+    f.run(2.0)
+    assert node.sc.mode == Mode.FALLBACK and node.sc.ctrl.name == "pi"
+    assert abs(speed(f) - 1500.0) < 20.0
+    # A person chooses the law again: supervised afresh (and caught again).
+    assert node.set_parameters([Parameter("controller_type", value="adftsmc2")])[0].successful
+    f.step()
+    assert node.sc.mode == Mode.PRIMARY and node.sc.ctrl.name == "adftsmc2"
+    node.destroy_node()
+
+
+def test_tiny_gains_arrive_as_strings_from_ros2_param_set(ctx):
+    node = controller(ctx)
+    # `ros2 param set /controller adftsmc2.Y 1e-9` sends the STRING "1e-9" (YAML 1.1 needs a dot).
+    res = node.set_parameters([Parameter("adftsmc2.Y", Parameter.Type.STRING, "1e-9")])[0]
+    assert res.successful, res.reason
+    assert node.get_parameter("adftsmc2.Y").value == 1e-9
+    res = node.set_parameters([Parameter("adftsmc2.Y", Parameter.Type.STRING, "tiny")])[0]
+    assert not res.successful and res.reason.startswith("adftsmc2.Y:")  # named, rclpy's hook pinned
+    node.destroy_node()
+
+
+def test_a_parameter_dump_loads_back(ctx, tmp_path):
+    """`ros2 param dump` writes YAML with PyYAML; `ros2 param load` reads it back: every value must be accepted."""
+    import yaml
+
+    node = controller(ctx)
+    names = [n for n in node._parameters if n not in ("use_sim_time", "start_type_description_service")]
+    dumped = yaml.safe_dump({"controller": {"ros__parameters": {n: node.get_parameter(n).value for n in names}}})
+    loaded = yaml.safe_load(dumped)["controller"]["ros__parameters"]
+    writable = [n for n in names if not node.describe_parameter(n).read_only]
+    res = node.set_parameters_atomically([Parameter(n, value=loaded[n]) for n in writable])
+    assert res.successful, res.reason
+    node.destroy_node()
+
+
+def test_driver_refuses_fault_times_it_cannot_honour(ctx):
+    from servo_fts.nodes.driver import DriverNode
+
+    node = DriverNode(context=ctx, parameter_overrides=[Parameter("lockstep", value=True)])
+    for at, words in ((-5.0, "in the past"), (1.797e9, "ahead"), (math.inf, "finite"), (math.nan, "finite")):
+        res = node.set_parameters_atomically([Parameter("fault.at", value=at), Parameter("fault.eta", value=0.5)])
+        assert not res.successful and res.reason.startswith("fault.at:") and words in res.reason, (at, res.reason)
+    assert node.set_parameters_atomically([Parameter("fault.at", value=0.002),
+                                           Parameter("fault.eta", value=0.5)]).successful
+    res = node.set_parameters([Parameter("fault.sensor_stuck", value=1e10)])[0]
+    assert not res.successful and "fault.sensor_stuck" in res.reason
+    node.destroy_node()
