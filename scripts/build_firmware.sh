@@ -4,6 +4,9 @@
 #   fuzz   build/firmware/fuzz_core        the fuzz / differential harness (g++, ASan+UBSan if present)
 #   arm    build/firmware/arm/bridge_core.o  the core cross-compiled for the Due's Cortex-M3
 #                                            (arm-none-eabi-g++, warnings as errors)
+#   sketch build/firmware/arm/pms_bridge.o   the .ino's board layer, compile-checked for the M3
+#                                            against declarations of the Due API (firmware/host/
+#                                            arduino_stub: the Due's Arduino core is not packaged)
 # With no argument: host and fuzz. Rebuilds only what is older than its sources. A missing
 # compiler is reported in one line (exit 3), nothing else.
 set -euo pipefail
@@ -69,8 +72,19 @@ for t in "${targets[@]}"; do
         mv "$o.tmp" "$o"
       fi
       echo "$o";;
+    sketch)
+      need arm-none-eabi-g++ gcc-arm-none-eabi
+      mkdir -p "$out/arm"
+      o="$out/arm/pms_bridge.o"
+      if stale "$o" "${core[@]}" "$src/pms_bridge/pms_bridge.ino" "$src/host/arduino_stub/Arduino.h" "$0"; then
+        arm-none-eabi-g++ -std=gnu++11 -mcpu=cortex-m3 -mthumb -Os -fno-exceptions -fno-rtti \
+          -fno-threadsafe-statics -Wall -Wextra -Werror -I "$src/host/arduino_stub" -I "$src/pms_bridge" \
+          -x c++ -c "$src/pms_bridge/pms_bridge.ino" -o "$o.tmp"
+        mv "$o.tmp" "$o"
+      fi
+      echo "$o";;
     *)
-      echo "build_firmware: unknown target '$t' (host, fuzz, arm)" >&2
+      echo "build_firmware: unknown target '$t' (host, fuzz, arm, sketch)" >&2
       exit 2;;
   esac
 done

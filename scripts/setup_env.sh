@@ -5,6 +5,15 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
+# The firmware core's cross-compile for the Due (scripts/build_firmware.sh arm, run by the tests)
+# needs Debian's ARM toolchain: installed only when it is missing and apt-get exists; one line.
+if ! command -v arm-none-eabi-g++ > /dev/null 2>&1 && command -v apt-get > /dev/null 2>&1; then
+  echo "setup_env: installing gcc-arm-none-eabi (firmware cross-compile; log in log/apt_arm.txt)"
+  mkdir -p "$root/log"
+  { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gcc-arm-none-eabi \
+      libnewlib-arm-none-eabi; } > "$root/log/apt_arm.txt" 2>&1 \
+    || echo "setup_env: gcc-arm-none-eabi could not be installed (see log/apt_arm.txt)"
+fi
 venv="$root/.venv"
 if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
