@@ -49,7 +49,8 @@ def test_core_cross_compiles_for_cortex_m3():
     # nothing the Due would have to provide beyond the C library's mem* functions and libgcc's
     # soft float (the M3 has no FPU)
     undefined = {line.split()[-1] for line in syms.splitlines() if line.split()[0] == "U"}
-    others = {u for u in undefined if not u.startswith("__aeabi_f")} - {"memcpy", "memmove", "memcmp", "memset"}
+    libc = {"memcpy", "memmove", "memcmp", "memset"}
+    others = {u for u in undefined if not re.match(r"__aeabi_(f|ui2f|i2f)", u)} - libc
     assert not others, others
 
 
