@@ -331,11 +331,32 @@ def _discretizations(plant: dict[str, np.ndarray], eta: np.ndarray, model: str, 
 
 
 def _noise(seeds: np.ndarray, sigma: np.ndarray, n: int) -> np.ndarray:
-    """(n, N) tacho noise: run j draws exactly the stream SpeedSensor(seed_j) draws."""
+    """(N, n) tacho noise: run j draws exactly the stream SpeedSensor(seed_j) draws."""
     out = np.empty((len(seeds), n))
     for j, (seed, s) in enumerate(zip(seeds.tolist(), sigma.tolist(), strict=True)):
         out[j] = np.random.default_rng(int(seed)).standard_normal(n) * s
-    return np.ascontiguousarray(out.T)
+    return out
+
+
+BLOCK = 64  # samples moved between the run-major stores and the per-sample rows at a time
+
+
+class _Recorder:
+    """Traces stored run-major, (N, n), written a block of samples at a time: a per-sample column
+    write would touch N cache lines, a (BLOCK, N) -> (N, BLOCK) block transpose touches few."""
+
+    def __init__(self, names: Iterable[str], N: int, n: int):
+        self.n = n
+        self.out = {k: np.empty((N, n)) for k in names}
+        self._buf = {k: np.empty((BLOCK, N)) for k in self.out}
+
+    def put(self, k: int, values: Mapping[str, Any]) -> None:
+        i = k % BLOCK
+        for name, buf in self._buf.items():
+            buf[i] = values[name]
+        if i == BLOCK - 1 or k == self.n - 1:
+            for name, buf in self._buf.items():
+                self.out[name][:, k - i:k + 1] = buf[:i + 1].T
 
 
 def simulate_chunk(spec: BatchSpec) -> BatchResult:
@@ -413,7 +434,7 @@ def simulate_chunk(spec: BatchSpec) -> BatchResult:
     switch_steps = {int(v) for v in k_sw[np.isfinite(k_sw) & (k_sw > 0)].tolist()}
     # Recording: what the metrics need, plus the traces asked for.
     need = {"y", "u"} | ({"eta_hat"} if entry.cls.has_estimator else set()) | set(spec.record)
-    rec = {k: np.empty((n, N)) for k in need}
+    recorder = _Recorder(sorted(need), N, n)
     r = r1 if not steps_ref else None
     for k in range(n):
         t = k * dt
@@ -428,13 +449,17 @@ def simulate_chunk(spec: BatchSpec) -> BatchResult:
         speed = w * RPM_PER_RAD_S
         if stuck_any:
             stuck = ~np.isnan(fcur["sensor_stuck"])
-            raw = fcur["sensor_gain"] * speed + fcur["sensor_bias"] + noise[np.minimum(k_noise, n - 1), cols]
+            raw = fcur["sensor_gain"] * speed + fcur["sensor_bias"] + noise[cols, np.minimum(k_noise, n - 1)]
             raw = np.where(stuck, fcur["sensor_stuck"], raw)
             k_noise += ~stuck
-        elif healthy_sensor:  # 1 x speed + 0 is speed: the same number, two array operations fewer
-            raw = speed + noise[k]
         else:
-            raw = fcur["sensor_gain"] * speed + fcur["sensor_bias"] + noise[k]
+            if k % BLOCK == 0:
+                noise_rows = np.ascontiguousarray(noise[:, k:k + BLOCK].T)
+            nk = noise_rows[k % BLOCK]
+            if healthy_sensor:  # 1 x speed + 0 is speed: the same number, two array operations fewer
+                raw = speed + nk
+            else:
+                raw = fcur["sensor_gain"] * speed + fcur["sensor_bias"] + nk
         if quantise:
             raw = np.where(quantum > 0.0, np.round(raw / q_safe) * q_safe, raw)
         yf = yf + alpha * (raw - yf)
@@ -458,13 +483,13 @@ def simulate_chunk(spec: BatchSpec) -> BatchResult:
         t_plant = t_plant + dt
         values = {"t": t, "r": r, "y": y, "speed": speed, "u": u, "u_applied": ua, "s": out.s, "s_dot": out.s_dot,
                   "u_eq": out.u_eq, "u_sw": out.u_sw, "eta_hat": out.eta_hat, "eta": fcur["eta"], "x2": x2}
-        for name, arr in rec.items():
-            arr[k] = values[name]
+        recorder.put(k, values)
+    rec = recorder.out
     if np.any(n_run < n):  # nan after each run's own last sample
         for arr in rec.values():
-            arr[np.arange(n)[:, None] >= n_run[None, :]] = np.nan
+            arr[np.arange(n)[None, :] >= n_run[:, None]] = np.nan
     metrics = _metrics(spec, rec, dt, n_run, r0, r1, t_ref, f0, f1, k_sw, u_limit, entry.cls.has_estimator)
-    traces = {name: np.ascontiguousarray(rec[name].T) for name in spec.record}
+    traces = {name: rec[name] for name in spec.record}
     return BatchResult(spec, metrics, traces)
 
 
@@ -479,9 +504,10 @@ def _metrics(spec: BatchSpec, rec: dict[str, np.ndarray], dt: np.ndarray, n_run:
              k_sw: np.ndarray, u_limit: np.ndarray, has_eta: bool) -> dict[str, np.ndarray]:
     """The per-run metrics, with the definitions of servo_fts.core.metrics.
 
-    Worked run-major, (N, n), each run reduced along its own row: numpy's pairwise sums depend on
-    the memory layout, and a run's numbers must not depend on which runs share its chunk."""
-    y, u = np.ascontiguousarray(rec["y"].T), np.ascontiguousarray(rec["u"].T)
+    The traces are run-major, (N, n), and each run is reduced along its own row: numpy's pairwise
+    sums depend on the memory layout, and a run's numbers must not depend on which runs share its
+    chunk."""
+    y, u = rec["y"], rec["u"]
     N, n = y.shape
     runs = np.arange(N)
     k = np.arange(n)[None, :]
@@ -530,7 +556,7 @@ def _metrics(spec: BatchSpec, rec: dict[str, np.ndarray], dt: np.ndarray, n_run:
     iae = (abs_e.sum(axis=1) - 0.5 * (abs_e[:, 0] + abs_e[runs, n_run - 1])) * dt
     eta_end = np.where(k_sw < n_run, f1["eta"], f0["eta"])
     if has_eta:
-        eh = np.ascontiguousarray(rec["eta_hat"][w0:].T)
+        eh = rec["eta_hat"][:, w0:]
         eta_final = np.where(ss, eh, 0.0).sum(axis=1) / n_ss
         eta_error = np.abs(eta_final - eta_end)
     else:

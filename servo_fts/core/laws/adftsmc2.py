@@ -73,15 +73,14 @@ class ADFTSMC2(ControlLaw):
     def eta_hat(self) -> float:
         return self._eta_hat
 
-    def _coefficients(self, x1: float, x2: float, e: float, sg: float) -> tuple[float, float, float]:
-        """(a, b_eq, b_sw) of u' = -a u + b_eq + b_sw for the current sample."""
+    def _coefficients(self, x1: float, x2: float, e: float, sg: float, sigma_dot0: float,
+                      phi: float) -> tuple[float, float, float]:
+        """(a, b_eq, b_sw) of u' = -a u + b_eq + b_sw for the current sample, given
+        sigma_dot0 = kp e + ki int(e) + kd x2 (sigma_dot without H u) and phi = phi(x1, x2)."""
         gn = self.gains
-        reg = self.regressor
         eta = self._eta_hat
-        sigma_dot0 = gn.kp * e + gn.ki * self.int_e + gn.kd * x2
-        a = gn.p1 + gn.kd * (self.model.g + eta * reg.psi) / gn.H
-        b_eq = -(gn.p1 * sigma_dot0 + gn.kp * x2 + gn.ki * e
-                 + gn.kd * (self.model.f(x1, x2) + eta * reg.phi(x1, x2))) / gn.H
+        a = gn.p1 + gn.kd * (self.model.g + eta * self.regressor.psi) / gn.H
+        b_eq = -(gn.p1 * sigma_dot0 + gn.kp * x2 + gn.ki * e + gn.kd * (self.model.f(x1, x2) + eta * phi)) / gn.H
         return a, b_eq, -gn.p2 * sg / gn.H
 
     def handover(self, u_last: float, x1: float, x2: float, r: float) -> None:
@@ -92,7 +91,7 @@ class ADFTSMC2(ControlLaw):
         # u_inf = b/a is affine in int(e) with slope -p1 ki / (H a): solve u_inf = u_last.
         e = x1 - r
         self.int_e = 0.0
-        a, b_eq, _ = self._coefficients(x1, x2, e, 0.0)
+        a, b_eq, _ = self._coefficients(x1, x2, e, 0.0, gn.kp * e + gn.kd * x2, self.regressor.phi(x1, x2))
         self.int_e = (b_eq - a * u_last) * gn.H / (gn.p1 * gn.ki)
         self.int2_e = 0.0
         self.int_u = 0.0
@@ -103,15 +102,17 @@ class ADFTSMC2(ControlLaw):
         reg = self.regressor
         e = x1 - r
         u_now = self.u  # sigma_dot is built with it; the regressor uses the same (applied) sample
-        sigma_dot = gn.kp * e + gn.ki * self.int_e + gn.kd * x2 + gn.H * u_now
+        sigma_dot0 = gn.kp * e + gn.ki * self.int_e + gn.kd * x2
+        sigma_dot = sigma_dot0 + gn.H * u_now
         sigma = gn.kp * self.int_e + gn.ki * self.int2_e + gn.kd * e + gn.H * self.int_u
         sg = ops.sign(sigma_dot)
-        a, b_eq, b_sw = self._coefficients(x1, x2, e, sg)
+        phi = reg.phi(x1, x2)
+        a, b_eq, b_sw = self._coefficients(x1, x2, e, sg, sigma_dot0, phi)
         u_next, frac = exact_first_order(u_now, a, b_eq + b_sw, dt, ops)
         u_sw = b_sw / a * frac
         self.u = self._clip(u_next)
         eta = self._eta_hat
-        rate = project_eta(eta, gn.Y * gn.kd * sigma_dot * (reg.phi(x1, x2) + reg.psi * u_now),
+        rate = project_eta(eta, gn.Y * gn.kd * sigma_dot * (phi + reg.psi * u_now),
                            gn.projection, ops.abs(self.u) >= self.u_limit, ops)
         eta = eta + rate * dt
         self._eta_hat = ops.clip(eta, 0.0, 1.0) if gn.projection else eta
