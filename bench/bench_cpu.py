@@ -1,0 +1,417 @@
+"""CPU of the three nodes at 1 kHz beside a bare rclpy pair, per executor, and the loop under load.
+
+    python bench/bench_cpu.py                       # events and single executors, 20 s windows
+    python bench/bench_cpu.py --executors events --duration 30 --load-duration 60 --busy 1
+    python bench/bench_cpu.py --profile out/profile # also py-spy each node and split its CPU
+
+Phases, one after the other, same machine and DDS settings (own ROS_DOMAIN_ID, LOCALHOST):
+1. per executor (`SERVO_FTS_EXECUTOR`, servo_fts.nodes.runtime.make_executor), the bare pair:
+   two processes spun by the same runtime.spin, a 1 kHz steady timer publishing Float64 and a
+   subscriber counting them (default node options: parameter services, rosout);
+2. per executor, the product: driver (sim, real time), controller (adftsmc2, 1200 rpm) and
+   eta_monitor, each its own process (`python -m servo_fts.nodes.<name>` from this tree).
+   CPU = utime + stime of each process (all threads) over the window after a warm-up. The bench
+   process only listens to /diagnostics (1-2 Hz) to check the loop ran: the controller's step
+   count over the window gives the achieved control rate;
+3. load: with the first executor, `--busy` extra processes spinning a CPU-bound Python loop;
+   the bench subscribes to joint_states and takes the driver's stamps (its clock at each tick):
+   a period is on time when its interval is <= 1.5 ms; the bare timer under the same load beside.
+With `--profile DIR`: py-spy (pip install py-spy) samples each node for the window (native
+frames included) and the samples are split into executor / (de)serialisation + DDS / our
+callbacks / diagnostics / BLAS threads / other (`classify`).
+Prints Markdown (also to --out).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import os
+import platform
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "test"))
+sys.path.insert(0, str(ROOT))
+
+PERIOD = 1e-3
+LATE = 1.5 * PERIOD
+NODES = {
+    "driver": [],
+    "controller": ["-p", "controller_type:=adftsmc2", "-p", "setpoint_rpm:=1200.0"],
+    "eta_monitor": [],
+}
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+# -- the bare pair (child processes) ----------------------------------------------------------
+def bare_main(role: str) -> None:
+    """One half of the bare pair, spun by the nodes' own runtime (same executor, same stop)."""
+    import rclpy
+    from rclpy.clock import Clock, ClockType
+    from std_msgs.msg import Float64
+
+    from servo_fts.nodes import runtime
+
+    runtime.init([sys.argv[0]])
+    node = rclpy.create_node(f"bare_{role}")
+    if role == "pub":
+        pub = node.create_publisher(Float64, "bare", 10)
+        msg = Float64()
+
+        def tick() -> None:
+            msg.data = time.monotonic()  # the tick time: the bench's on-time check under load
+            pub.publish(msg)
+
+        node.create_timer(PERIOD, tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+    else:
+        count = [0]
+        node.create_subscription(Float64, "bare", lambda m: count.__setitem__(0, count[0] + 1), 10)
+    runtime.spin([node])
+
+
+def busy_main() -> None:
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    x = 0
+    while True:
+        x = (x * 1103515245 + 12345) & 0xFFFFFFFF
+
+
+# -- processes -----------------------------------------------------------------------------------
+class Procs:
+    def __init__(self, env: dict[str, str], log_dir: Path):
+        self.env = env
+        self.log_dir = log_dir
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._logs = []
+
+    def start(self, name: str, cmd: list[str], extra_env: dict[str, str] | None = None) -> None:
+        log = open(self.log_dir / f"bench_cpu_{name}.log", "wb")
+        self._logs.append(log)
+        self.procs[name] = subprocess.Popen(cmd, env={**self.env, **(extra_env or {})}, stdout=log,
+                                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                            start_new_session=True)
+
+    def cpu(self) -> dict[str, float]:
+        return {k: cpu_seconds(p.pid) for k, p in self.procs.items()}
+
+    def check_alive(self) -> None:
+        for k, p in self.procs.items():
+            if p.poll() is not None:
+                raise RuntimeError(f"{k} exited ({p.returncode}); see {self.log_dir}/bench_cpu_{k}.log")
+
+    def stop(self) -> dict[str, int | None]:
+        codes: dict[str, int | None] = {}
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for k, p in self.procs.items():
+            try:
+                codes[k] = p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                codes[k] = None
+        for log in self._logs:
+            log.close()
+        self.procs.clear()
+        return codes
+
+
+def measure_cpu(procs: Procs, warmup: float, duration: float, spin=None) -> dict[str, float]:
+    _wait(warmup, spin)
+    procs.check_alive()
+    c0, t0 = procs.cpu(), time.monotonic()
+    _wait(duration, spin)
+    c1, t1 = procs.cpu(), time.monotonic()
+    procs.check_alive()
+    return {k: (c1[k] - c0[k]) / (t1 - t0) for k in c0}
+
+
+def _wait(seconds: float, spin=None) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if spin is None:
+            time.sleep(min(0.2, end - time.monotonic()))
+        else:
+            spin(min(0.1, max(0.0, end - time.monotonic())))
+
+
+def node_cmd(name: str) -> list[str]:
+    return [sys.executable, "-m", f"servo_fts.nodes.{name}", "--ros-args", *NODES[name]]
+
+
+def bare_cmd(role: str) -> list[str]:
+    return [sys.executable, __file__, "--bare-role", role]
+
+
+# -- listening from the bench process ----------------------------------------------------------
+class Listener:
+    """An rclpy node in the bench: /diagnostics always, joint_states / bare stamps when asked."""
+
+    def __init__(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.node = rclpy.create_node("bench_cpu")
+        self.ex = SingleThreadedExecutor()
+        self.ex.add_node(self.node)
+        self.diag: dict[str, list[tuple[float, dict[str, str], str]]] = collections.defaultdict(list)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
+        self.stamps: list[float] = []
+        self._sub = None
+
+    def _on_diag(self, msg) -> None:
+        for st in msg.status:
+            self.diag[st.name].append((time.monotonic(), {kv.key: kv.value for kv in st.values}, st.message))
+
+    def spin(self, seconds: float) -> None:
+        self.ex.spin_once(timeout_sec=seconds)
+
+    def record(self, topic: str) -> None:
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64
+
+        from servo_fts.nodes.msgs import SIGNAL_QOS
+
+        self.stop_recording()
+        self.stamps = []
+        if topic == "joint_states":
+            self._sub = self.node.create_subscription(
+                JointState, "joint_states",
+                lambda m: self.stamps.append(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9), SIGNAL_QOS)
+        else:
+            self._sub = self.node.create_subscription(Float64, "bare", lambda m: self.stamps.append(m.data), 10)
+
+    def stop_recording(self) -> None:
+        if self._sub is not None:
+            self.node.destroy_subscription(self._sub)
+            self._sub = None
+
+    def steps_rate(self, name: str, t0: float, t1: float, key: str = "steps") -> float:
+        rows = [(t, v) for t, v, _ in self.diag.get(name, []) if t0 <= t <= t1 and key in v]
+        if len(rows) < 2:
+            return float("nan")
+        (ta, va), (tb, vb) = rows[0], rows[-1]
+        try:
+            return (float(vb[key]) - float(va[key])) / (tb - ta)
+        except ValueError:
+            return float("nan")
+
+    def last_message(self, name: str) -> str:
+        rows = self.diag.get(name, [])
+        return rows[-1][2] if rows else "(no diagnostics)"
+
+
+def period_stats(stamps: list[float]) -> dict[str, float]:
+    t = np.sort(np.asarray(stamps[20:]))
+    if t.size < 3:
+        return {"on_time": float("nan"), "rate_hz": float("nan"), "p99_us": float("nan"), "n": int(t.size)}
+    dt = np.diff(t)
+    return {"on_time": float(np.mean(dt <= LATE)), "rate_hz": float(dt.size / (t[-1] - t[0])),
+            "p99_us": float(np.percentile(dt, 99) * 1e6), "n": int(t.size)}
+
+
+# -- profile -----------------------------------------------------------------------------------
+IDLE_LEAVES = ("pthread_cond_timedwait", "pthread_cond_wait", "epoll_wait", "futex", "__poll", "poll (", "nanosleep",
+               "sem_wait", "sem_timedwait", "select (")
+CATEGORIES = ("executor + take/deserialise (native)", "publish: serialise + DDS write", "our callbacks",
+              "diagnostics", "BLAS worker threads", "other (start-up, interpreter)")
+
+
+def classify(stack: str) -> str | None:
+    """The category of one py-spy sample (frames root -> leaf, ';'-separated); None = waiting (not CPU).
+
+    The rclpy extension is stripped, so native frames inside it have no names: everything under
+    runtime.spin that is not in a Python callback counts as executor, including taking and
+    deserialising an incoming message (done in C++ before the callback is called).
+    """
+    frames = stack.split(";")
+    if any(k in f for f in frames[-3:] for k in IDLE_LEAVES):
+        return None
+    if any("exec_blas" in f or "blas_thread" in f for f in frames):
+        return "BLAS worker threads"
+    spin_at = max((i for i, f in enumerate(frames) if "servo_fts/nodes/runtime.py" in f or "bench_cpu.py" in f),
+                  default=-1)
+    if spin_at < 0:
+        return "other (start-up, interpreter)"
+    inner = frames[spin_at + 1:]
+    if any(k in f for f in inner for k in ("_publish_diagnostics", "_publish_status", "_on_diagnostics_timer",
+                                            "diagnostic_array")):
+        return "diagnostics"
+    if any("Publisher.publish" in f for f in inner):
+        return "publish: serialise + DDS write"
+    if any("servo_fts/" in f or "(bench_cpu.py" in f for f in inner):
+        return "our callbacks"
+    return "executor + take/deserialise (native)"
+
+
+def profile_node(pid: int, seconds: float, out: Path) -> dict[str, float]:
+    subprocess.run(["py-spy", "record", "-d", str(int(seconds)), "-r", "250", "--native", "-f", "raw",
+                    "-o", str(out), "--pid", str(pid)], check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    counts: collections.Counter[str] = collections.Counter()
+    for line in out.read_text().splitlines():
+        stack, _, n = line.rpartition(" ")
+        cat = classify(stack) if stack else None
+        if cat is not None:
+            counts[cat] += int(n)
+    total = sum(counts.values()) or 1
+    return {k: v / total for k, v in counts.items()}
+
+
+# -- main ---------------------------------------------------------------------------------------
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=20.0, help="CPU window per phase [s] (default 20)")
+    ap.add_argument("--warmup", type=float, default=6.0, help="start-up discarded before each window [s]")
+    ap.add_argument("--executors", default="events,single", help="comma list of events, single (default both)")
+    ap.add_argument("--load-duration", type=float, default=30.0, help="load phase window [s]; 0 skips it")
+    ap.add_argument("--busy", type=int, default=1, help="extra CPU-bound processes in the load phase")
+    ap.add_argument("--profile", type=Path, help="py-spy each node (first executor) into this directory")
+    ap.add_argument("--out", type=Path, help="also write the Markdown here")
+    ap.add_argument("--bare-role", choices=("pub", "sub"), help=argparse.SUPPRESS)
+    ap.add_argument("--busy-role", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.bare_role:
+        bare_main(args.bare_role)
+        return
+    if args.busy_role:
+        busy_main()
+        return
+    executors = [e.strip() for e in args.executors.split(",") if e.strip()]
+    from servo_fts.nodes.runtime import EXECUTORS
+
+    bad = [e for e in executors if e not in EXECUTORS]
+    if bad or not executors:
+        print(f"error: --executors: unknown executor {bad[0] if bad else ''!r}, expected from {EXECUTORS}",
+              file=sys.stderr)
+        sys.exit(2)
+    if args.profile and shutil.which("py-spy") is None:
+        print("error: --profile: py-spy not found (pip install py-spy)", file=sys.stderr)
+        sys.exit(2)
+    from ros_harness import allocate_domain_id, ros_env
+
+    lease = allocate_domain_id()
+    env = ros_env(lease.domain, {"PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"})
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+    log_dir = ROOT / "log"
+    log_dir.mkdir(exist_ok=True)
+    import rclpy
+
+    rclpy.init()
+    lis = Listener()
+    rows: list[str] = []
+    load_rows: list[str] = []
+    prof: dict[str, dict[str, float]] = {}
+    loads = [os.getloadavg()[0]]
+    try:
+        for ex in executors:
+            xenv = {"SERVO_FTS_EXECUTOR": ex}
+            p = Procs(env, log_dir)
+            p.start(f"bare_pub_{ex}", bare_cmd("pub"), xenv)
+            p.start(f"bare_sub_{ex}", bare_cmd("sub"), xenv)
+            bare = measure_cpu(p, args.warmup, args.duration, lis.spin)
+            loads.append(os.getloadavg()[0])
+            p.stop()
+            bare_pub, bare_sub = bare[f"bare_pub_{ex}"], bare[f"bare_sub_{ex}"]
+            p = Procs(env, log_dir)
+            for name in NODES:
+                p.start(f"{name}_{ex}", node_cmd(name), xenv)
+            _wait(args.warmup, lis.spin)
+            t0 = time.monotonic()
+            cpu = measure_cpu(p, 0.0, args.duration, lis.spin)
+            t1 = time.monotonic()
+            loads.append(os.getloadavg()[0])
+            rate = lis.steps_rate("servo_fts: controller", t0, t1)
+            state = lis.last_message("servo_fts: driver")
+            if args.profile and ex == executors[0]:
+                args.profile.mkdir(parents=True, exist_ok=True)
+                for name in NODES:
+                    prof[name] = profile_node(p.procs[f"{name}_{ex}"].pid, min(args.duration, 10.0),
+                                              args.profile / f"{name}_{ex}.txt")
+            codes = p.stop()
+            total = sum(cpu.values())
+            per = {name: cpu[f"{name}_{ex}"] for name in NODES}
+            rows.append(
+                f"| {ex} | {bare_pub:.0%} / {bare_sub:.0%} | " + " | ".join(
+                    f"{per[n]:.0%} ({per[n] / bare_sub:.2f}x)" for n in NODES)
+                + f" | **{total:.0%}** | {rate:.0f} Hz | {state} | {list(codes.values())} |")
+        if args.load_duration > 0:
+            ex = executors[0]
+            xenv = {"SERVO_FTS_EXECUTOR": ex}
+            for what in ("bare", "nodes"):
+                p = Procs(env, log_dir)
+                if what == "bare":
+                    p.start("bare_pub_load", bare_cmd("pub"), xenv)
+                    p.start("bare_sub_load", bare_cmd("sub"), xenv)
+                else:
+                    for name in NODES:
+                        p.start(f"{name}_load", node_cmd(name), xenv)
+                _wait(args.warmup, lis.spin)
+                busy = Procs(env, log_dir)
+                for i in range(args.busy):
+                    busy.start(f"busy{i}", [sys.executable, __file__, "--busy-role"])
+                _wait(1.0, lis.spin)
+                lis.record("bare" if what == "bare" else "joint_states")
+                t0 = time.monotonic()
+                cpu = measure_cpu(p, 0.0, args.load_duration, lis.spin)
+                t1 = time.monotonic()
+                lis.stop_recording()
+                la = os.getloadavg()[0]
+                loads.append(la)
+                rate = lis.steps_rate("servo_fts: controller", t0, t1) if what == "nodes" else float("nan")
+                busy.stop()
+                p.stop()
+                st = period_stats(lis.stamps)
+                label = "bare rclpy timer (publisher)" if what == "bare" else "driver loop (joint_states stamps)"
+                load_rows.append(
+                    f"| {label} | {args.busy} | {st['on_time']:.2%} | {st['rate_hz']:.1f} Hz | {st['p99_us']:.0f} | "
+                    f"{sum(cpu.values()):.0%} | {'' if what == 'bare' else f'{rate:.0f} Hz'} | {la:.2f} |")
+    finally:
+        lis.node.destroy_node()
+        rclpy.try_shutdown()
+        lease.release()
+    lines = [
+        f"Machine: {platform.node()} {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
+        f"RMW {os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp (default)')}, 1 kHz, {args.duration:g} s windows "
+        f"after {args.warmup:g} s warm-up; load average (1 min) during the run: "
+        f"{min(loads):.2f}-{max(loads):.2f}.",
+        "",
+        "CPU in % of one core; in brackets the ratio to the bare subscriber of the same executor, same run.",
+        "",
+        "| executor | bare pub / sub | " + " | ".join(NODES) + " | nodes total | control rate | driver says "
+        "| exit codes |",
+        "|---|---|" + "---|" * len(NODES) + "---|---|---|---|",
+        *rows,
+    ]
+    if load_rows:
+        lines += ["", f"Under load (executor {executors[0]}; {args.busy} busy process(es); "
+                  "on time = interval <= 1.5 ms):",
+                  "", "| loop | busy | on time | achieved rate | p99 interval (us) | CPU of the loop's processes "
+                  "| control rate | load avg |", "|---|---|---|---|---|---|---|---|", *load_rows]
+    if prof:
+        cats = list(CATEGORIES)
+        lines += ["", f"Where the CPU goes (py-spy samples with native frames, executor {executors[0]}):", "",
+                  "| node | " + " | ".join(cats) + " |", "|---|" + "---|" * len(cats)]
+        for name, shares in prof.items():
+            lines.append(f"| {name} | " + " | ".join(f"{shares.get(c, 0.0):.0%}" for c in cats) + " |")
+    text = "\n".join(lines)
+    print(text)
+    if args.out:
+        args.out.write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
