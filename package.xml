@@ -37,6 +37,12 @@
        mcap-ros2-support (pip) installs mcap-ros2-support, which requires mcap, so this one key
        brings both (pip, as rosdep installs every *-pip style key). -->
   <exec_depend>mcap-ros2-support</exec_depend>
+  <!-- rosbags: the message definitions and type hashes the bag writer stores (pip) -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- Optional, no rosdep key exists (checked at the recorded rosdistro commit): `cma` (the CMA-ES
+       tuner of servo_fts.core.tuning) and `dask[distributed]` (campaign scale-out to a dask
+       scheduler). Both are imported only inside the feature that uses them (tune with optimizer de
+       needs no cma); `pip install cma 'dask[distributed]'` (requirements.txt pins them here). -->
 
   <test_depend>ament_copyright</test_depend>
   <test_depend>ament_flake8</test_depend>
@@ -44,8 +50,6 @@
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>python3-hypothesis</test_depend>
-  <!-- rosbags: the independent bag reader the bag tests cross-check against (pip) -->
-  <test_depend>python3-rosbags-pip</test_depend>
   <!-- python-control (bench/bench_core.py only, not a test) has the key python-control-pip, but
        no test needs it: bench dependencies are in requirements.txt, not here. -->
 

@@ -89,7 +89,7 @@ keys:
     ubuntu:
     - python3-pytest-timeout
   python3-rosbags-pip:
-    tag: test_depend
+    tag: exec_depend
     source: rosdep/python.yaml
     ubuntu:
       pip:
