@@ -60,10 +60,8 @@ def test_sketch_board_layer_compiles_against_the_core():
     assert re.search(r" T setup\(\)", syms) and re.search(r" T loop\(\)", syms), syms
 
 
-def _path_without(*tools: str) -> str:
-    """A PATH with the shell tools the build script uses but none of `tools`."""
-    d = Path(os.environ.get("TMPDIR", "/tmp")) / f"pms_nocc_{os.getpid()}"
-    d.mkdir(exist_ok=True)
+def _path_without(d: Path, *tools: str) -> str:
+    """A PATH (the folder `d`) with the shell tools the build script uses but none of `tools`."""
     for t in ("bash", "dirname", "mkdir", "flock", "mv", "rm", "cat"):
         p = shutil.which(t)
         if p and not (d / t).exists():
@@ -75,8 +73,8 @@ def _path_without(*tools: str) -> str:
 
 @pytest.mark.parametrize(("target", "compiler", "package"), [("host", "g++", "g++"),
                                                              ("arm", "arm-none-eabi-g++", "gcc-arm-none-eabi")])
-def test_missing_compiler_is_one_line(target, compiler, package):
-    path = _path_without("g++", "arm-none-eabi-g++")
+def test_missing_compiler_is_one_line(target, compiler, package, tmp_path):
+    path = _path_without(tmp_path, "g++", "arm-none-eabi-g++")
     r = subprocess.run([shutil.which("bash"), str(BUILD_SCRIPT), target], capture_output=True, text=True,
                        env={"PATH": path, "HOME": os.environ.get("HOME", "/")})
     assert r.returncode == 3
