@@ -1,6 +1,15 @@
 """Benchmark of recording and offline analysis (numbers go to docs/bags.md).
 
     python bench/bench_bag.py [--duration 60] [--rate 1000] [--out out/bench_bag]
+    python bench/bench_bag.py --read-only --long 600 [--out out/bench_bag]   # the reader question
+
+The reader question (issue 15): the hand-kept columnar reader and CDR gather stay only if they are
+at least 2x faster than reading through rosbags on a long recording (>= 10 min at 1 kHz, all
+topics). `--long S` writes such a bag without DDS (every topic at 1 kHz with the nodes' message
+layouts, serialized by rclpy, through BagWriter as the recorder writes it) and times, best of 3:
+(a) what `analyze` needs (controller_signals, joint_states, fault_events to numpy arrays) through
+our reader vs through rosbags (AnyReader + its deserializer); (b) every numeric topic decoded,
+ours vs rosbags.
 
 1. Recording: `servo_fts.rostools.synthetic` publishes every servo_fts topic at --rate (9 topics per
    period plus /diagnostics at 1 Hz, reliable) for --duration s while `record` runs as its own
@@ -134,15 +143,146 @@ def bench_read(bag: Path) -> dict:
     }
 
 
+def write_long_bag(path: Path, seconds: float, rate: float = 1000.0) -> int:
+    """A bag of every topic at `rate` for `seconds`, as the recorder writes it; returns messages."""
+    import math
+    import shutil
+
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool, Float64, Float64MultiArray, MultiArrayDimension
+    from tqdm import tqdm
+
+    from servo_fts.bagfile.writer import BagWriter
+    from servo_fts.rostools.topics import FAULT_STATUS, SIGNAL_NAMES, TOPICS, default_offered_qos
+
+    if path.exists():
+        shutil.rmtree(path)
+    w = BagWriter(path, experiment={"recorded_by": "bench_bag --long"})
+    ch = {t: w.add_topic(t, ty, [default_offered_qos(t)]) for t, ty in TOPICS.items() if t != "/parameter_events"}
+    fe = DiagnosticArray(status=[DiagnosticStatus(name=FAULT_STATUS, values=[KeyValue(key="eta", value="0")])])
+    w.write(ch["/fault_events"], 1, serialize_message(fe))
+    js, cmd, f, clk = JointState(name=["pms_motor"]), JointState(name=["pms_motor"]), Float64(), Clock()
+    sig = Float64MultiArray()
+    sig.layout.dim = [MultiArrayDimension(label=",".join(SIGNAL_NAMES), size=len(SIGNAL_NAMES),
+                                          stride=len(SIGNAL_NAMES))]
+    n = round(seconds * rate)
+    count = 1
+    for k in tqdm(range(n), desc="writing the long bag", unit="sample", mininterval=2.0, file=sys.stderr):
+        t = k / rate
+        ns = round(t * 1e9) + 1_000_000
+        sec, nsec = divmod(ns, 1_000_000_000)
+        y = 1200.0 * (1.0 - math.exp(-t / 0.1)) + math.sin(k)
+        js.header.stamp.sec, js.header.stamp.nanosec = sec, nsec
+        js.position, js.velocity, js.effort = [y * t], [y * 0.10471975511965977], [1.0 + 1e-6 * k]
+        cmd.header.stamp = js.header.stamp
+        cmd.effort = [1.0 + 1e-6 * k]
+        sig.data = [1.0, 1200.0 - y, 0.0, 1.0, 0.0, 0.5, y, 0.0, 1200.0, 1200.0 - y, 1.0, ns * 1e-9, 1 / rate, 0.0]
+        clk.clock = js.header.stamp
+        w.write(ch["/joint_states"], ns, serialize_message(js))
+        w.write(ch["/clock"], ns + 1, serialize_message(clk))
+        for i, (topic, value) in enumerate((("/applied_voltage", 1.0), ("/setpoint_rpm", 1200.0),
+                                             ("/eta_hat", 0.5), ("/eta_hat_rls", 0.4))):
+            f.data = value + 1e-6 * k
+            w.write(ch[topic], ns + 2 + i, serialize_message(f))
+        w.write(ch["/voltage_command"], ns + 10, serialize_message(cmd))
+        w.write(ch["/controller_signals"], ns + 11, serialize_message(sig))
+        w.write(ch["/fault_detected"], ns + 12, serialize_message(Bool(data=k % 2 == 0)))
+        count += 9
+        if k % round(rate) == 0:
+            w.write(ch["/diagnostics"], ns + 13, serialize_message(fe))
+            count += 1
+    w.close()
+    return count
+
+
+def bench_reader_question(bag: Path, repeats: int = 3) -> dict:
+    """Ours vs rosbags on the analysis topics and on every numeric topic (best of `repeats`)."""
+    import numpy as np
+    from rosbags.highlevel import AnyReader
+
+    from servo_fts.bagfile import cdr
+    from servo_fts.bagfile.msgdefs import deserialize
+    from servo_fts.bagfile.reader import BagReader
+
+    needed = ["/controller_signals", "/joint_states", "/fault_events"]
+
+    def ours(topics: list[str] | None) -> None:
+        with BagReader(bag) as r:
+            s = r.scan(topics)
+        for series in s.values():
+            if series.type == "std_msgs/msg/Float64":
+                cdr.float64(series)
+            elif series.type == "sensor_msgs/msg/JointState":
+                cdr.joint_states(series)
+            elif series.type == "std_msgs/msg/Float64MultiArray":
+                cdr.multiarray(series)
+            elif series.type == "std_msgs/msg/Bool":
+                cdr.boolean(series)
+            elif series.type == "rosgraph_msgs/msg/Clock":
+                cdr.clock(series)
+            else:
+                cdr.deserialize_all(series)
+
+    def theirs(topics: list[str] | None) -> None:
+        cols: dict[str, list] = {}
+        with AnyReader([bag]) as ar:
+            conns = [c for c in ar.connections if topics is None or c.topic in topics]
+            for c, _, raw in ar.messages(connections=conns):
+                m = deserialize(raw, c.msgtype)  # rosbags' deserializer (trailing rmw padding allowed)
+                if c.msgtype == "sensor_msgs/msg/JointState":
+                    row = (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, *m.position[:1], *m.velocity[:1])
+                elif c.msgtype == "std_msgs/msg/Float64MultiArray":
+                    row = tuple(m.data)
+                elif c.msgtype in ("std_msgs/msg/Float64", "std_msgs/msg/Bool"):
+                    row = (m.data,)
+                elif c.msgtype == "rosgraph_msgs/msg/Clock":
+                    row = (m.clock.sec + m.clock.nanosec * 1e-9,)
+                else:
+                    row = (m,)
+                cols.setdefault(c.topic, []).append(row)
+        for rows in cols.values():
+            if not isinstance(rows[0][0], object) or not hasattr(rows[0][0], "status"):
+                np.asarray(rows, dtype=float)
+
+    out = {}
+    for label, topics in (("analysis_topics", needed), ("all_topics", None)):
+        t_ours, t_theirs = _best(lambda tp=topics: ours(tp), repeats), _best(lambda tp=topics: theirs(tp), repeats)
+        out[label] = {"ours_s": t_ours, "rosbags_s": t_theirs, "speedup": t_theirs / t_ours}
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--out", default="out/bench_bag")
+    ap.add_argument("--long", type=float, default=None, metavar="S",
+                    help="write a bag of S seconds at 1 kHz (no DDS) and answer the reader question on it")
+    ap.add_argument("--read-only", action="store_true", help="with --long: skip the DDS recording part")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    res = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()}}
+    res = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
+                       "loadavg_start": os.getloadavg()}}
+    if args.long is not None:
+        bag = out / "long_bag"
+        t = time.perf_counter()
+        n = write_long_bag(bag, args.long)
+        res["long"] = {"seconds": args.long, "messages": n, "write_s": time.perf_counter() - t,
+                       "bytes": sum(p.stat().st_size for p in bag.iterdir())}
+        res["long"].update(bench_reader_question(bag))
+        res["machine"]["loadavg_end"] = os.getloadavg()
+        (out / "bench_bag_long.json").write_text(json.dumps(res, indent=1))
+        for label in ("analysis_topics", "all_topics"):
+            x = res["long"][label]
+            print(f"{args.long:g} s bag, {n} messages, {label}: ours {x['ours_s']:.2f} s, rosbags {x['rosbags_s']:.2f} s "
+                  f"-> x{x['speedup']:.1f}")
+        print(f"load average {res['machine']['loadavg_start']} -> {res['machine']['loadavg_end']}")
+        if args.read_only:
+            return 0
     res["record"] = bench_record(out, args.duration, args.rate)
     res["read"] = bench_read(Path(res["record"]["bag"]))
     (out / "bench_bag.json").write_text(json.dumps(res, indent=1))

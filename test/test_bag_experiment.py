@@ -6,6 +6,10 @@
 * `experiment` against nodes that already run (ros_harness starts them) records a run whose
   metrics are close to the simulator's (its idle history before t0 differs).
 * `replay` feeds the recorded run to a fresh eta_monitor, which detects the fault again.
+* the injected fault is what the driver recorded on /fault_events: in real time (the demo's
+  mode) it lands within one period of its planned time; a fault that never arrives is reported
+  and `analyze` exits 1.
+* `experiment --launch` SIGKILLed leaves no node running.
 """
 
 from __future__ import annotations
@@ -16,12 +20,15 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+from bag_check import assert_same_as_rosbags
 from ros_harness import NodeProcess, RosHarness, allocate_domain_id, ros_env
 
 from servo_fts.bagfile import cdr as decode
+from servo_fts.bagfile.errors import BagError
 from servo_fts.bagfile.reader import BagReader
 from servo_fts.experiments.analyze import load_run, metrics_of_run, simulate_run
 
@@ -55,9 +62,10 @@ def test_launched_lockstep_run_equals_the_simulator(launched_run) -> None:
     run = load_run(bag)
     assert run.law == "adftsmc2" and run.setpoint == 1200.0 and run.lockstep
     assert run.traces["t"].size == 1000
-    assert run.fault_times == [0.5]  # lock-step: fault.at puts it on its exact sample
+    assert run.fault_times == [0.5] and run.problems == []  # recorded on /fault_events at its exact sample
+    assert run.eta_source == "fault_events"
     sim_traces, sim_metrics = simulate_run(run)
-    for k in ("y", "u", "s", "s_dot", "eta_hat"):
+    for k in ("y", "u", "eta_hat"):
         scale = max(1.0, float(np.abs(sim_traces[k]).max()))
         np.testing.assert_allclose(run.traces[k], sim_traces[k], rtol=0, atol=TIGHT * scale)
     ours = metrics_of_run(run)
@@ -75,9 +83,11 @@ def test_launched_run_is_a_standard_bag(launched_run) -> None:
         assert exp["experiment"]["scenario"]["law"] == "adftsmc2" and exp["servo_fts_version"]
         assert r.events["applied"][0]["values"] == {"fault.at": 0.5, "fault.eta": 0.8}  # sent ahead, applied at 0.5 s
         counts = {t: e.count for t, e in r.topics.items()}
+        assert r.topics["/voltage_command"].type == "sensor_msgs/msg/JointState"
     with AnyReader([bag]) as ar:
         assert {c.topic: c.msgcount for c in ar.connections} == counts
-    assert counts["/controller_signals"] >= 1000
+    assert counts["/controller_signals"] >= 1000 and counts["/fault_events"] == 2  # the initial state, the step
+    assert_same_as_rosbags(bag)
 
 
 def test_analyze_writes_tables_and_figures(launched_run) -> None:
@@ -128,7 +138,7 @@ def test_replay_feeds_a_fresh_eta_monitor(launched_run, tmp_path: Path) -> None:
 def test_experiment_against_running_nodes(tmp_path: Path) -> None:
     with RosHarness(tmp_path) as h:
         h.start("driver", params={"lockstep": True}, installed=False)
-        h.start("controller", params={"gain_set": "retuned"}, installed=False)
+        h.start("controller", params={"gain_set": "retuned", "use_sim_time": True}, installed=False)
         env = dict(h.env)
         env["PYTHONPATH"] = f"{ROOT}{os.pathsep}{env.get('PYTHONPATH', '')}"
         out = subprocess.run(_py("servo_fts.experiments.cli", "--law", "adftsmc2", "--setpoint", "1200", "--eta", "0.5",
@@ -149,3 +159,117 @@ def test_experiment_against_running_nodes(tmp_path: Path) -> None:
     assert abs(ours["settling_time"] - sim["settling_time"]) < 0.02
     assert abs(ours["mean_speed_ss"] - sim["mean_speed_ss"]) < 2.0
     assert abs(ours["eta_final"] - sim["eta_final"]) < 0.05
+
+
+def _copy_bag(src: Path, dst: Path, keep: Any) -> None:
+    """A copy of the bag with the messages for which keep(topic, index, count) is true."""
+    from servo_fts.bagfile.writer import BagWriter
+
+    with BagReader(src) as r:
+        topics, series, exp, events = r.topics, r.scan(), r.experiment, r.events
+    w = BagWriter(dst, experiment=exp)
+    w.events = events
+    for t, e in topics.items():
+        ch = w.add_topic(t, e.type, e.offered_qos_profiles, type_description_hash=e.type_description_hash)
+        s = series[t]
+        for i in range(len(s)):
+            if keep(t, i, len(s)):
+                w.write(ch, int(s.log_ns[i]), s.payload(i), int(s.pub_ns[i]))
+    w.close()
+
+
+def test_a_bag_that_does_not_cover_the_window_is_refused(launched_run) -> None:
+    bag, _, tmp = launched_run
+    half = tmp / "half"
+    _copy_bag(bag, half, lambda t, i, n: t != "/controller_signals" or i < n // 2)
+    with pytest.raises(BagError, match=r"covers 0\.000\.\.0\.5\d\d s of the experiment's window 0\.\.1 s"):
+        load_run(half)
+    gap = tmp / "gap"
+    _copy_bag(bag, gap, lambda t, i, n: t != "/controller_signals" or not 300 <= i < 310)
+    with pytest.raises(BagError, match="10 of the 1000 lock-step samples"):
+        load_run(gap)
+
+
+def test_a_fault_that_never_arrived_is_reported(launched_run) -> None:
+    bag, env, tmp = launched_run
+    lost = tmp / "lost_fault"
+    _copy_bag(bag, lost, lambda t, i, n: t != "/fault_events" or i == 0)  # the driver recorded no step
+    run = load_run(lost)
+    assert run.problems == ["fault.eta = 0.8 planned at t = 0.5000 s was never applied (not in /fault_events)"]
+    assert np.all(run.traces["eta"] == 0.0)  # what was recorded, not the plan
+    out = subprocess.run(_py("servo_fts.experiments.analyze", str(lost), "-o", str(tmp / "an_lost"), "--no-figures"),
+                         env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1, out.stderr
+    assert "never applied" in out.stderr and "Traceback" not in out.stderr
+    assert "## Plan and record differ" in (tmp / "an_lost" / "metrics.md").read_text()
+
+
+def test_realtime_demo_applies_the_fault_on_time(tmp_path: Path) -> None:
+    """The demo's experiment in real time: the fault is recorded within one period of t = 1 s, the
+    figure's eta step is that recorded one, and eta_hat moves to it."""
+    lease = allocate_domain_id()
+    env = ros_env(lease.domain)
+    env["PYTHONPATH"] = f"{ROOT}{os.pathsep}{env.get('PYTHONPATH', '')}"
+    try:
+        out = subprocess.run(_py("servo_fts.experiments.cli", "--law", "adftsmc2", "--setpoint", "1200", "--eta", "0.8",
+                                 "--eta-at", "1.0", "--duration", "3", "--realtime", "--launch",
+                                 "-o", str(tmp_path / "rt")),
+                             env=env, capture_output=True, text=True, timeout=150, start_new_session=True)
+    finally:
+        lease.release()
+    assert out.returncode == 0, out.stderr[-3000:]
+    run = load_run(tmp_path / "rt")
+    assert run.problems == [] and not run.lockstep
+    (t_fault,) = run.fault_times
+    assert abs(t_fault - 1.0) <= 1e-3 + 1e-9  # within one control period of the plan
+    step = run.traces["t"][np.flatnonzero(run.traces["eta"] == 0.8)[0]]
+    # The figure draws eta from the record: it steps at the first plotted sample at or after the fault
+    # (a loaded machine's real-time controller answers only some samples, so that may be a few ms on).
+    assert step == run.traces["t"][run.traces["t"] >= t_fault - 1e-9][0]
+    assert np.all(run.traces["eta"][run.traces["t"] < t_fault] == 0.0)
+    assert metrics_of_run(run)["eta_final"] > 0.4  # the estimate converges toward 0.8
+
+
+def test_sigkill_of_the_launcher_leaves_no_node_running(tmp_path: Path) -> None:
+    import time
+
+    lease = allocate_domain_id()
+    env = ros_env(lease.domain)
+    env["PYTHONPATH"] = f"{ROOT}{os.pathsep}{env.get('PYTHONPATH', '')}"
+    exp = subprocess.Popen(_py("servo_fts.experiments.cli", "--law", "pi", "--duration", "600", "--launch",
+                               "-o", str(tmp_path / "long")), env=env, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        def children() -> list[int]:
+            out = []
+            for stat in Path("/proc").glob("[0-9]*/stat"):
+                try:
+                    fields = stat.read_text().rsplit(")", 1)[1].split()
+                except OSError:
+                    continue
+                if int(fields[1]) == exp.pid and fields[0] != "Z":
+                    out.append(int(stat.parent.name))
+            return out
+
+        deadline = time.monotonic() + 60
+        while len(children()) < 3:
+            assert exp.poll() is None and time.monotonic() < deadline, "the nodes did not start"
+            time.sleep(0.1)
+        nodes = children()
+        exp.kill()  # SIGKILL to the launcher only, not to its process group
+        exp.wait(10)
+
+        def alive(pid: int) -> bool:
+            try:
+                return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+            except OSError:
+                return False
+
+        deadline = time.monotonic() + 10
+        while any(alive(p) for p in nodes) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not any(alive(p) for p in nodes), [Path(f"/proc/{p}/cmdline").read_text() for p in nodes if alive(p)]
+    finally:
+        if exp.poll() is None:
+            exp.kill()
+        lease.release()

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bag_check import assert_same_as_rosbags
 from ros_harness import NodeProcess, allocate_domain_id, ros_env
 
 from servo_fts.bagfile import cdr as decode
@@ -70,6 +71,7 @@ def test_nothing_lost_at_1khz_and_sigint_leaves_a_complete_bag(tmp_path: Path, e
         js = decode.joint_states(r.scan(["/joint_states"])["/joint_states"])
     for topic, n in published.items():
         assert recorded.get(topic) == n, (topic, recorded.get(topic), n)
+    assert recorded["/fault_events"] == 1 and assert_same_as_rosbags(bag) == sum(recorded.values())
     assert np.all(np.diff(js.stamp) > 0)  # in order, no duplicates
     s = json.loads(stats.read_text())
     assert s["written"] == sum(s["received"].values()) == sum(recorded.values())
@@ -113,3 +115,58 @@ def test_sigkill_then_reindex_keeps_every_complete_chunk(tmp_path: Path, env: di
         assert r.experiment["recorded_by"] == "servo_fts record"
     # What survived is the beginning of the run, without gaps: 1.0 + 0.001 k for k = 0..n-1.
     np.testing.assert_allclose(u, 1.0 + 0.001 * np.arange(u.size), rtol=0, atol=1e-12)
+
+
+@pytest.fixture(params=["tmpfs", "fsize"])
+def small_disk(request, tmp_path: Path):
+    """A place where writing fails after ~600 kB: a 600 kB tmpfs (needs mount rights) or, everywhere,
+    RLIMIT_FSIZE on the recorder (the kernel refuses the write that would pass it: EFBIG)."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    if request.param == "tmpfs":
+        r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mnt)], capture_output=True)
+        if r.returncode != 0:
+            pytest.skip(f"cannot mount a tmpfs here ({r.stderr.decode(errors='replace').strip()[:80]})")
+        yield mnt, []
+        subprocess.run(["umount", "-l", str(mnt)], check=False)
+    else:
+        yield mnt, ["bash", "-c", 'ulimit -f 600 && exec "$@"', "record"]  # 600 blocks of 1 KiB
+
+
+def test_full_disk_stops_the_recording_at_once_and_leaves_a_recoverable_bag(tmp_path: Path, env: dict, procs: list,
+                                                                              small_disk) -> None:
+    import shutil
+
+    mnt, wrap = small_disk
+    bag = mnt / "bag"
+    rec = NodeProcess([*wrap, *_py("servo_fts.rostools.record", "-o", str(bag), "--no-params",
+                                   "--chunk-size", "16384")], env, tmp_path / "record.log")
+    procs.append(rec)
+    pub = subprocess.Popen(_py("servo_fts.rostools.synthetic", "--rate", "1000", "--duration", "20",
+                               "--wait-subscribers", "1"), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           start_new_session=True)
+    try:
+        rc = rec.proc.wait(60)  # it stops by itself, long before the publisher is done
+        still_publishing = pub.poll() is None
+    finally:
+        try:
+            os.killpg(pub.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        pub.wait(10)
+    log = rec.output()
+    assert rc == 1 and still_publishing, log
+    assert "record: error: writing" in log and "reindex" in log and "Traceback" not in log, log
+    assert ("No space left on device" in log) or ("File too large" in log), log
+    assert not (bag / "metadata.yaml").exists()
+    copy = tmp_path / "bag"  # recover where there is room, as the message says
+    shutil.copytree(bag, copy)
+    with pytest.raises(BagError, match="reindex"):
+        BagReader(copy)
+    out = subprocess.run(_py("servo_fts.bagfile.reindex", str(copy)), env=env, capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    with BagReader(copy) as r:
+        assert r.message_count > 1000
+        u = decode.joint_states(r.scan(["/voltage_command"])["/voltage_command"]).effort
+    np.testing.assert_allclose(u, 1.0 + 0.001 * np.arange(u.size), rtol=0, atol=1e-12)  # the start, no gaps

@@ -29,6 +29,9 @@ class _Cdr:
         self.d = data
         self.p = 0
         self.e = "<" if self.le else ">"
+        # Message positions of the bytes that shape the layout (lengths, names): messages that agree
+        # on them share it. Padding is not among them (serializers leave whatever was in the buffer).
+        self.marks: list[int] = []
 
     def _align(self, n: int) -> None:
         self.p += (-self.p) % n
@@ -42,6 +45,12 @@ class _Cdr:
     def u32(self) -> int:
         return int(self._un("I", 4))
 
+    def count(self) -> int:
+        """A u32 that shapes the layout (a sequence or string length)."""
+        v = self.u32()
+        self.marks.extend(range(4 + self.p - 4, 4 + self.p))
+        return v
+
     def i32(self) -> int:
         return int(self._un("i", 4))
 
@@ -54,14 +63,15 @@ class _Cdr:
         return v
 
     def string(self) -> str:
-        n = self.u32()
+        n = self.count()
         s = self.d[4 + self.p : 4 + self.p + max(0, n - 1)].decode("utf-8", "replace")
+        self.marks.extend(range(4 + self.p, 4 + self.p + n))
         self.p += n
         return s
 
     def f64seq(self) -> tuple[int, int]:
         """(payload offset of the first element, length) of a float64[]; skips it."""
-        n = self.u32()
+        n = self.count()
         if n:
             self._align(8)
         off = self.p
@@ -95,7 +105,7 @@ def _uniform(series: RawSeries, const: np.ndarray) -> bool:
 
 def float64(series: RawSeries) -> np.ndarray:
     """std_msgs/Float64 `data` of every message."""
-    if len(series) and np.all(series.sizes == 12) and np.all(series.buf[series.offsets + 1] == 1):
+    if len(series) and np.all(series.sizes >= 12) and np.all(series.buf[series.offsets + 1] == 1):
         return _gather_f64(series, 0)
     return np.array([_Cdr(series.payload(i)).f64() for i in range(len(series))], dtype=float)
 
@@ -115,18 +125,18 @@ class JointStates:
     effort: np.ndarray
 
 
-def _joint_layout(data: bytes, joint: str) -> tuple[float, dict[str, tuple[int, int]], int]:
+def _joint_layout(data: bytes, joint: str) -> tuple[float, dict[str, tuple[int, int]], list[int]]:
     c = _Cdr(data)
     sec = c.i32()
     nsec = c.u32()
     c.string()
-    names = [c.string() for _ in range(c.u32())]
+    names = [c.string() for _ in range(c.count())]
     j = names.index(joint) if joint in names else 0
     fields = {}
     for name in ("position", "velocity", "effort"):
         off, n = c.f64seq()
         fields[name] = (off + 8 * j, n if n > j else 0)  # a field shorter than the name list: empty
-    return sec + nsec * 1e-9, fields, j
+    return sec + nsec * 1e-9, fields, c.marks
 
 
 def joint_states(series: RawSeries, joint: str = "pms_motor") -> JointStates:
@@ -135,15 +145,8 @@ def joint_states(series: RawSeries, joint: str = "pms_motor") -> JointStates:
     if n == 0:
         e = np.zeros(0)
         return JointStates(e, e, e, e)
-    _, layout, _ = _joint_layout(series.payload(0), joint)
-    size = int(series.sizes[0])
-    numeric = np.zeros(size, dtype=bool)
-    numeric[:12] = True  # encapsulation options may differ; the stamp changes
-    numeric[4:12] = True
-    for off, cnt in layout.values():
-        if cnt:
-            numeric[4 + off : 4 + off + 8] = True
-    if _uniform(series, np.flatnonzero(~numeric)):
+    _, layout, marks = _joint_layout(series.payload(0), joint)
+    if _uniform(series, np.asarray(marks, dtype=np.int64)):
         sec = _gather_u32(series, 0, "<i4").astype(float)
         nsec = _gather_u32(series, 4).astype(float)
         cols = {k: (_gather_f64(series, off) if cnt else np.full(n, np.nan)) for k, (off, cnt) in layout.items()}
@@ -160,16 +163,16 @@ def joint_states(series: RawSeries, joint: str = "pms_motor") -> JointStates:
     return JointStates(stamp, cols["position"], cols["velocity"], cols["effort"])
 
 
-def _multiarray_layout(data: bytes) -> tuple[list[str], int, int]:
+def _multiarray_layout(data: bytes) -> tuple[list[str], int, int, list[int]]:
     c = _Cdr(data)
     labels = []
-    for _ in range(c.u32()):
+    for _ in range(c.count()):
         labels.append(c.string())
-        c.u32()
-        c.u32()
-    c.u32()
+        c.count()  # size, stride
+        c.count()
+    c.count()  # data_offset
     off, n = c.f64seq()
-    return labels, off, n
+    return labels, off, n, c.marks
 
 
 def multiarray(series: RawSeries) -> tuple[list[str], np.ndarray]:
@@ -177,20 +180,16 @@ def multiarray(series: RawSeries) -> tuple[list[str], np.ndarray]:
     n = len(series)
     if n == 0:
         return [], np.zeros((0, 0))
-    labels, off, k = _multiarray_layout(series.payload(0))
+    labels, off, k, marks = _multiarray_layout(series.payload(0))
     names = [s.strip() for s in labels[0].split(",")] if labels else [f"c{i}" for i in range(k)]
-    size = int(series.sizes[0])
-    numeric = np.zeros(size, dtype=bool)
-    numeric[:4] = True
-    numeric[4 + off : 4 + off + 8 * k] = True
-    if _uniform(series, np.flatnonzero(~numeric)):
+    if _uniform(series, np.asarray(marks, dtype=np.int64)):
         idx = (series.offsets + 4 + off)[:, None] + np.arange(8 * k)
         data = series.buf[idx].copy().view("<f8").reshape(n, k)
         return names, data
     out = np.full((n, k), np.nan)
     for i in range(n):
         d = series.payload(i)
-        _lab, o, kk = _multiarray_layout(d)
+        _lab, o, kk, _ = _multiarray_layout(d)
         le = "<" if d[1] == 1 else ">"
         vals = struct.unpack_from(f"{le}{min(k, kk)}d", d, 4 + o)
         out[i, : len(vals)] = vals

@@ -35,6 +35,7 @@ OP_FOOTER, OP_MESSAGE, OP_DATA_END = 0x02, 0x05, 0x0F
 _REC = struct.Struct("<BQ")  # opcode, body length
 _MSG = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time (then the payload)
 _CHUNK = struct.Struct("<QQQI")  # message start/end time, uncompressed size, uncompressed CRC
+_YAML = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
 @dataclass
@@ -43,8 +44,15 @@ class TopicEntry:
     type: str
     count: int = 0
     channel_ids: list[int] = field(default_factory=list)
-    offered_qos_profiles: Any = None
+    qos_text: str = ""  # the channel's offered_qos_profiles (YAML), parsed when asked for
     type_description_hash: str = ""
+
+    @property
+    def offered_qos_profiles(self) -> Any:
+        try:
+            return yaml.load(self.qos_text, Loader=_YAML) if self.qos_text else []
+        except yaml.YAMLError:
+            raise BagError(f"channel {self.name}: offered_qos_profiles is not YAML") from None
 
 
 @dataclass
@@ -169,6 +177,7 @@ class BagReader:
         st = self._summary.statistics
         self.message_count = int(st.message_count) if st else 0
         self._counts = dict(st.channel_message_counts) if st else {}
+        self._topics: dict[str, TopicEntry] | None = None
 
     def close(self) -> None:
         # The map is not closed here: numpy views of it (RawSeries.buf) may outlive the reader and
@@ -186,6 +195,11 @@ class BagReader:
     # -- what is in it ---------------------------------------------------------------------
     @property
     def topics(self) -> dict[str, TopicEntry]:
+        if self._topics is None:
+            self._topics = self._topic_table()
+        return self._topics
+
+    def _topic_table(self) -> dict[str, TopicEntry]:
         out: dict[str, TopicEntry] = {}
         for cid, ch in sorted(self.channels.items()):
             schema = self.schemas.get(ch.schema_id)
@@ -193,11 +207,7 @@ class BagReader:
             entry.channel_ids.append(cid)
             entry.count += int(self._counts.get(cid, 0))
             entry.type_description_hash = ch.metadata.get("topic_type_hash", "")
-            qos = ch.metadata.get("offered_qos_profiles", "")
-            try:
-                entry.offered_qos_profiles = yaml.safe_load(qos) if qos else []
-            except yaml.YAMLError:
-                raise BagError(f"{self.mcap_path}: channel {ch.topic}: offered_qos_profiles is not YAML") from None
+            entry.qos_text = ch.metadata.get("offered_qos_profiles", "")
         return out
 
     @property

@@ -296,7 +296,9 @@ def _check_coverage(path: str | Path, t: np.ndarray, duration: float, dt: float,
     """Refuse a bag whose samples do not span the experiment's window (or, in lock-step, miss any)."""
     n = round(duration / dt)
     span = f"{t[0]:.3f}..{t[-1]:.3f} s" if t.size else "nothing"
-    if t.size < 3 or t[0] > 1.5 * dt or t[-1] < duration - 2.5 * dt:
+    # Lock-step answers every sample; in real time the controller may skip some (a loaded machine).
+    tol = 1.5 * dt if lockstep else max(20 * dt, 0.02)
+    if t.size < 3 or t[0] > tol or t[-1] < duration - tol - dt:
         raise BagError(f"{path}: the bag covers {span} of the experiment's window 0..{duration:g} s; not evaluating it")
     if lockstep and t.size < n:
         raise BagError(f"{path}: {n - t.size} of the {n} lock-step samples of the experiment's window are missing "

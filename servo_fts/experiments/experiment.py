@@ -37,12 +37,37 @@ from servo_fts.experiments.spec import ExperimentSpec, controller_params, driver
 from servo_fts.rostools import topics as tps
 
 READY_TIMEOUT = 20.0
+DRAIN_S = 0.05  # s recorded after the window
+STALL_S = 20.0  # s without a new sample: the loop is stuck, not slow
 
 
-def _control_qos() -> Any:
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+CONFIGURE, ACTIVATE = 1, 3  # lifecycle_msgs/msg/Transition ids
 
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+def _change_state(node: Any, ex: Any, remote: str, transition: int, check: Any) -> None:
+    """One lifecycle transition of `remote` (as `ros2 lifecycle set`); BagError if refused."""
+    from lifecycle_msgs.srv import ChangeState
+
+    client = node.create_client(ChangeState, f"{remote}/change_state")
+    try:
+        end = time.monotonic() + READY_TIMEOUT
+        while not client.service_is_ready():
+            if time.monotonic() > end:
+                raise BagError(f"{remote}/change_state is not available after {READY_TIMEOUT} s")
+            check()
+            ex.spin_once(timeout_sec=0.05)
+        req = ChangeState.Request()
+        req.transition.id = transition
+        future = client.call_async(req)
+        while not future.done():
+            if time.monotonic() > end:
+                raise BagError(f"{remote}: lifecycle transition {transition} timed out")
+            check()
+            ex.spin_once(timeout_sec=0.05)
+        if not future.result().success:
+            raise BagError(f"{remote} refused lifecycle transition {transition} (see its log)")
+    finally:
+        node.destroy_client(client)
 
 
 def _diag_senders(rec: Any) -> set[str]:
@@ -60,18 +85,6 @@ def _diag_senders(rec: Any) -> set[str]:
         for st in deserialize_message(raw, DiagnosticArray).status:
             out.add(st.name.split(":")[-1].strip())
     return out
-
-
-def first_sample(sc: Scenario) -> Any:
-    """The driver's first joint_states in lock-step (t = 0): its seeded sim backend's first reading."""
-    from sensor_msgs.msg import JointState
-
-    from servo_fts.backends import SimBackend
-
-    s = SimBackend(sc.plant, sc.sensor, dt=sc.dt, seed=sc.seed, faults=sc.faults.state_at(0.0)).read()
-    js = JointState(name=[tps.JOINT], position=[float(s.position)], velocity=[float(s.velocity)], effort=[])
-    js.header.stamp.sec, js.header.stamp.nanosec = 0, 0
-    return js
 
 
 # -- running one ------------------------------------------------------------------------------
@@ -113,7 +126,6 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
     """Run `spec` (rclpy must not be initialised by the caller: this owns the context)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
     from servo_fts.experiments.launch import Launcher, wait_until
@@ -143,19 +155,23 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
         exp = base_experiment(topic_list, {"recorded_by": "servo_fts experiment", "experiment": spec_to_dict(spec),
                                            "launched_nodes": launch})
         if launch:
-            # Recorder first; then the nodes. In lock-step the driver is told not to re-publish its
-            # first sample for 10 s, so the loop cannot start before everything is matched: this
-            # process then sends that first sample itself (the seeded sim backend makes it exactly the
-            # driver's) and sample 0 of every topic is recorded, like sample 0 of `simulate`.
+            # Recorder first; then the nodes. In lock-step driver and controller start unconfigured
+            # (autostart false), so nothing moves until the recorder is matched with every writer.
+            # Then the driver is configured and activated: it publishes sample 0 (recorded) and
+            # re-publishes it while unanswered; the controller, activated last, answers the next
+            # copy. So sample 0 of every topic is recorded, like sample 0 of `simulate`.
             rec = Recorder(out, topic_list, overwrite=overwrite, experiment=exp)
             rec.start()
             dparams = driver_params(sc, spec.lockstep)
+            cparams = controller_params(sc, with_setpoint=spec.lockstep)
             if spec.lockstep:
-                dparams["lockstep_republish_s"] = 10.0
+                dparams["autostart"] = cparams["autostart"] = False
+            # In lock-step the others run on the driver's /clock (sample stamps are sim time).
+            cparams["use_sim_time"] = spec.lockstep
             launcher.start("driver", dparams)
-            launcher.start("controller", controller_params(sc, with_setpoint=spec.lockstep))
+            launcher.start("controller", cparams)
             if with_eta_monitor:
-                launcher.start("eta_monitor", {"rate_hz": float(sc.rate_hz)})
+                launcher.start("eta_monitor", {"rate_hz": float(sc.rate_hz), "use_sim_time": spec.lockstep})
             wanted = ["/joint_states", "/applied_voltage", "/controller_signals", "/voltage_command", "/eta_hat"]
             if spec.lockstep and "/clock" in topic_list:
                 wanted.append("/clock")
@@ -172,12 +188,9 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
                 raise BagError(f"no /diagnostics from {sorted(senders - _diag_senders(rec))} "
                                f"within {READY_TIMEOUT} s")
             if spec.lockstep:
-                kick = node.create_publisher(JointState, "joint_states", _control_qos())
-                readers = 2 + (1 if with_eta_monitor else 0)  # controller, recorder, eta_monitor
-                if not wait_until(lambda: kick.get_subscription_count() >= readers, READY_TIMEOUT,
-                                  check=launcher.check):
-                    raise BagError("the controller did not subscribe to joint_states")
-                kick.publish(first_sample(sc))
+                for remote in ("/driver", "/controller"):
+                    for transition in (CONFIGURE, ACTIVATE):
+                        _change_state(node, ex, remote, transition, launcher.check)
                 t0_ns = 0
             if not wait_until(lambda: rec.js_count > 1, READY_TIMEOUT, check=launcher.check):
                 raise BagError(f"no joint_states within {READY_TIMEOUT} s of starting the driver")
@@ -201,14 +214,21 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
             events["t0_ns"] = t0_ns
         events["mode"] = "lockstep" if spec.lockstep else "realtime"
         timeline = _timeline(sc)
-        end_ns = t0_ns + round(sc.duration * 1e9)
+        # A little past the window: the answers to its last samples are still on their way.
+        end_ns = t0_ns + round((sc.duration + DRAIN_S) * 1e9)
         k = 0
         last = fault_params(sc.faults.initial)
         prev_fault_t = 0.0  # the next fault is sent (ahead, with fault.at) once the previous one is due
+        moved_at, moved_stamp = time.monotonic(), rec.last_stamp_ns
         while True:
             now = rec.last_stamp_ns
             if now >= end_ns:
                 break
+            if now != moved_stamp:
+                moved_at, moved_stamp = time.monotonic(), now
+            elif time.monotonic() - moved_at > STALL_S:
+                raise BagError(f"the loop stopped: no new joint_states sample for {STALL_S:g} s at "
+                               f"t = {(now - t0_ns) * 1e-9:.3f} s of the run (see the nodes' /diagnostics in the bag)")
             t_rel = (now - t0_ns) * 1e-9
             # Set points (a topic) go out when their time has come; a fault goes out ahead with
             # fault.at on the joint_states stamp time base, so the driver applies it on its sample.

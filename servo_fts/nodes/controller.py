@@ -43,6 +43,7 @@ from typing import Any
 
 from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.lifecycle import State, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
@@ -260,8 +261,9 @@ class ControllerNode(ManagedNode):
 
     def on_activate(self, state: State) -> TransitionCallbackReturn:
         # A sample seen while inactive was not answered: a lock-step driver's re-publication of it
-        # must get its answer (how `experiment --launch` starts a recorded loop at sample 0).
-        self._last_stamp = None
+        # must get its answer (how `experiment --launch` starts a recorded loop at sample 0), with
+        # no sample interval from before (a fresh start, as `simulate` makes it).
+        self._last_stamp = self._last_t = None
         self._handover = True
         self._pending_rearm = True
         self.tripped = False
@@ -287,6 +289,8 @@ class ControllerNode(ManagedNode):
         """Process exit: the last command is 0 V (the driver's own stop and timeout back it up)."""
         if self.active and self._last_stamp is not None:
             self._publish_u(0.0)
+            # Reliable delivery needs the writer alive until the driver has it.
+            self.pub_u.wait_for_all_acked(Duration(seconds=0.5))
         self.active = False
 
     # -- parameters: gather, validate whole, swap at the next cycle -----------------------------
