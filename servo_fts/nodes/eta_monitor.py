@@ -1,173 +1,222 @@
-"""The `eta_monitor` node: watches the component-fault estimates and says when a fault is there.
+"""The `eta_monitor` node: says when a component fault is there, on evidence a controller reset cannot fake.
 
-Subscribes eta_hat (Float64, the controller's adaptive estimate; NaN for laws without one),
-           joint_states (speed), applied_voltage (V, what reached the amplifier).
-Publishes  eta_hat_rls (Float64: its own, independent estimate, servo_fts.core.rls),
-           fault_detected (Bool), /diagnostics.
+Subscribes joint_states (velocity[0] rad/s = measured speed, effort[0] V = the voltage that
+           reached the amplifier during the sample), controller_signals (eta_hat and eta_valid,
+           read by name).
+Publishes  eta_hat_rls (Float64: its own estimate, servo_fts.core.rls), fault_detected (Bool),
+           both once per batch (50 Hz by default), and /diagnostics ("servo_fts: eta_monitor").
 
-Decision (times are measurement stamps, so it works in sim time and wall time alike):
-* eta_det = the largest available estimate (RLS, and the controller's when it is finite).
-  fault_detected becomes true once eta_det >= warn_eta has held for confirm_time; it clears
-  when eta_det < warn_eta / 2 has held for confirm_time (hysteresis).
-* Level: OK below warn_eta, WARN from warn_eta, ERROR from error_eta.
-* The two estimates confirm each other when both are available and within disagree_eta; a
-  persistent disagreement (> disagree_eta for disagree_time, as a sensor fault causes: the RLS
-  sees a wrong gain, the model-based estimate does not) is reported as WARN "estimates disagree"
-  (when not already ERROR it is the message; otherwise it is added to it).
-* Detection latency = detection time - onset, with onset the last time eta_det was below
-  warn_eta / 2. Logged and published as diagnostics values.
+The decision is servo_fts.core.detection.FaultDetector (thresholds, confirmation, hysteresis,
+evidence rules, staleness; its docstring is the specification); this node only feeds it:
+
+* Batches, not 1 kHz callbacks. The two 1 kHz inputs are subscribed on a helper node that no
+  executor spins, so their samples queue in the DDS reader (depth `queue_depth`) and cost no
+  executor wake-up each; a steady timer every `batch_period_s` takes them all in order, runs the
+  RLS over every sample and feeds the detector once with the batch's newest stamp. That is what
+  the estimator needs (it learns once per 20 ms window) at a fraction of the CPU (docs/ros.md,
+  "CPU and executor").
+* The controller's eta_hat is evidence only when every controller_signals message of the batch
+  says eta_valid = 1 (a field that is absent counts as 0: not valid).
+* Staleness: the detector is told the steady-clock time of each batch that brought a new sample;
+  with no new sample for `stale_after` the status is STALE (also when /clock stops, or a
+  lock-step driver only re-publishes its last sample).
 """
 
 from __future__ import annotations
 
 import math
 import sys
+import time
 from typing import Any
 
 from rcl_interfaces.msg import ParameterType
 from rclpy.clock import Clock, ClockType
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Float64
+from std_msgs.msg import Bool, Float64, Float64MultiArray
 
+from servo_fts.core.detection import EVIDENCE, SPECS, DetectorConfig, FaultDetector
 from servo_fts.core.plant import RPM_PER_RAD_S, PMSParams
 from servo_fts.core.rls import RlsEtaEstimator
 from servo_fts.nodes import msgs
 from servo_fts.nodes.params import NamedRefusalNode, declare, declare_dataclass, descriptor
 from servo_fts.nodes.runtime import run_node
 
+STATUS_NAME = "servo_fts: eta_monitor"
+
 
 class EtaMonitorNode(NamedRefusalNode):
     def __init__(self, **kwargs: Any):
         super().__init__("eta_monitor", **kwargs)
-        D, ro = ParameterType.PARAMETER_DOUBLE, True
+        D, N, S = ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER, ParameterType.PARAMETER_STRING
+        defaults = DetectorConfig()
 
         def dbl(name, default, text, low, high):
-            return declare(self, name, float(default), descriptor(text, D, low, high, read_only=ro))
+            return declare(self, name, float(default), descriptor(text, D, low, high, read_only=True))
 
-        self.warn_eta = dbl("warn_eta", 0.2, "eta at or above which the status is WARN [1]", 0.0, 2.0)
-        self.error_eta = dbl("error_eta", 0.6, "eta at or above which the status is ERROR [1]", 0.0, 2.0)
-        self.confirm_time = dbl("confirm_time", 0.2, "an estimate must stay beyond a threshold this long [s]", 0.0, 60)
-        self.disagree_eta = dbl("disagree_eta", 0.3, "RLS and controller estimates disagree beyond this [1]", 0.0, 2.0)
-        self.disagree_time = dbl("disagree_time", 1.0, "a disagreement must persist this long [s]", 0.0, 600.0)
+        cfg: dict[str, Any] = {}
+        for name, (unit, low, high, text) in SPECS.items():
+            cfg[name] = dbl(name, getattr(defaults, name), f"{text} [{unit}]", low, high)
+        cfg["evidence"] = declare(self, "evidence", defaults.evidence, descriptor(
+            f"how the RLS and the valid controller estimate combine, one of {EVIDENCE}", S, read_only=True,
+            additional_constraints=f"one of {EVIDENCE}"))
+        self.detector = FaultDetector(DetectorConfig(**cfg))  # raises naming the bad parameter
         self.rate_hz = dbl("rate_hz", 1000.0, "sample rate of joint_states (the driver's rate_hz) [Hz]", 1.0, 1e5)
-        self.forgetting = dbl("rls.forgetting", 0.98, "RLS forgetting factor per window [1]", 0.5, 1.0)
-        self.decimation = declare(self, "rls.decimation", 20, descriptor(
-            "RLS window length in samples", ParameterType.PARAMETER_INTEGER, read_only=ro))
-        self.min_exc = dbl("rls.min_excitation_v", 0.2, "skip windows with |mean applied voltage| below this [V]",
-                           0.0, 2.5)
+        forgetting = dbl("rls.forgetting", 0.98, "RLS forgetting factor per window [1]", 0.5, 1.0)
+        decimation = declare(self, "rls.decimation", 20, descriptor(
+            "RLS window length [samples], >= 1", N, read_only=True))
+        min_exc = dbl("rls.min_excitation_v", 0.2, "skip windows with |mean applied voltage| below this [V]", 0.0, 2.5)
+        self.batch_period = dbl("batch_period_s", 0.02, "how often the queued samples are processed [s]", 0.001, 1.0)
+        depth = declare(self, "queue_depth", 500, descriptor(
+            "samples each input queues between batches; older ones are dropped and counted [samples], >= 10",
+            N, read_only=True))
         self.diag_period = dbl("diagnostics_period_s", 0.5, "period of /diagnostics [s]", 0.05, 60.0)
-        if self.error_eta < self.warn_eta:
-            raise ValueError(f"error_eta: {self.error_eta} must be >= warn_eta {self.warn_eta}")
-        if self.decimation < 1:
-            raise ValueError(f"rls.decimation: must be >= 1, got {self.decimation}")
-        plant_values = declare_dataclass(self, PMSParams, "plant.", read_only=ro)
-        self.plant = PMSParams(**plant_values)
-        self.rls = RlsEtaEstimator(self.plant, 1.0 / self.rate_hz, int(self.decimation), self.forgetting, self.min_exc)
+        if decimation < 1:
+            raise ValueError(f"rls.decimation: must be >= 1 sample, got {decimation}")
+        if depth < 10:
+            raise ValueError(f"queue_depth: must be >= 10 samples, got {depth}")
+        self.plant = PMSParams(**declare_dataclass(self, PMSParams, "plant.", read_only=True))
+        self.rls = RlsEtaEstimator(self.plant, 1.0 / self.rate_hz, int(decimation), forgetting, min_exc)
 
-        self.eta_ctrl = math.nan
-        self.u_applied = math.nan
-        self.t = math.nan
-        self.detected = False
-        self.detected_at = math.nan
-        self.latency = math.nan
-        self.onset = math.nan
-        self._above_since = math.nan
-        self._below_since = math.nan
-        self._disagree_since = math.nan
-        self.disagree = False
         self.samples = 0
+        self.dropped = 0  # joint_states samples lost between batches (stamp gaps > 1.5 periods)
+        self.no_effort = 0  # joint_states without effort[0]: no applied voltage for the RLS
+        self.eta_ctrl = math.nan
+        self.ctrl_valid = False
+        self._sig_valid = False  # every controller_signals message of the last batch that had some said eta_valid 1
+        self._sig_arrival = -math.inf  # steady time of that batch
+        self._last_stamp = math.nan
+        self._sig_index: tuple[str, int, int] | None = None  # (label, index of eta_hat, of eta_valid)
+        self._last_level: int | None = None
+        self._last_detected = False
 
         self.pub_rls = self.create_publisher(Float64, "eta_hat_rls", 10)
         self.pub_fault = self.create_publisher(Bool, "fault_detected", 10)
         self.pub_diag = self.create_publisher(msgs.DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(Float64, "eta_hat", self._on_eta, msgs.CONTROL_QOS)
-        self.create_subscription(Float64, "applied_voltage", self._on_voltage, msgs.CONTROL_QOS)
-        self.create_subscription(JointState, "joint_states", self._on_joint_states, msgs.CONTROL_QOS)
-        self.create_timer(self.diag_period, self._publish_status, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._decimate = max(1, int(self.rate_hz * 0.01))  # publish eta_hat_rls / fault_detected at ~100 Hz
+        self._rls_msg = Float64()
+        self._fault_msg = Bool()
+        # The inputs live on a node no executor spins: their samples wait in the reader's queue.
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth), reliability=ReliabilityPolicy.RELIABLE)
+        self._inputs = self._make_input_node()
+        self._js_sub = self._inputs.create_subscription(
+            JointState, self.resolve_topic_name("joint_states"), lambda _m: None, qos)
+        self._sig_sub = self._inputs.create_subscription(
+            Float64MultiArray, self.resolve_topic_name("controller_signals"), lambda _m: None, qos)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(self.batch_period, self._on_batch, clock=steady)
+        self.create_timer(self.diag_period, self._publish_status, clock=steady)
 
-    def _on_eta(self, msg: Float64) -> None:
-        self.eta_ctrl = float(msg.data)
+    def _make_input_node(self):
+        from rclpy.node import Node
 
-    def _on_voltage(self, msg: Float64) -> None:
-        self.u_applied = float(msg.data)
+        # No global arguments (a `__node:=` remap would give it this node's name): the topics are
+        # resolved through this node, remappings included. Nothing to serve, nothing to log.
+        return Node(self.get_name() + "_inputs", namespace=self.get_namespace(), context=self.context,
+                    use_global_arguments=False, start_parameter_services=False, enable_rosout=False)
 
-    def _on_joint_states(self, msg: JointState) -> None:
-        v = msg.velocity[0] if len(msg.velocity) > 0 else math.nan
-        self.t = msgs.to_sec(msg.header.stamp)
-        # applied_voltage is published just before joint_states: it is the voltage of the sample
-        # that ended with this measurement.
-        eta_rls = self.rls.update(v * RPM_PER_RAD_S, self.u_applied)
-        self.samples += 1
-        self._decide(eta_rls)
-        if self.samples % self._decimate == 0:
-            self.pub_rls.publish(Float64(data=float(eta_rls)))
-            self.pub_fault.publish(Bool(data=self.detected))
+    # -- taking the queued samples ------------------------------------------------------------
+    @staticmethod
+    def _take_all(sub) -> list:
+        out = []
+        with sub.handle:
+            while True:
+                got = sub.handle.take_message(sub.msg_type, sub.raw)
+                if got is None:
+                    return out
+                out.append(got[0])
 
-    def estimates(self) -> list[float]:
-        return [e for e in (self.rls.eta, self.eta_ctrl) if math.isfinite(e)]
+    def _signal_indices(self, msg: Float64MultiArray) -> tuple[int, int]:
+        label = msg.layout.dim[0].label if msg.layout.dim else msgs.SIGNAL_LABEL
+        if self._sig_index is None or self._sig_index[0] != label:
+            names = label.split(",")
+            self._sig_index = (label, names.index("eta_hat") if "eta_hat" in names else -1,
+                               names.index("eta_valid") if "eta_valid" in names else -1)
+        return self._sig_index[1], self._sig_index[2]
 
-    def _decide(self, eta_rls: float) -> None:
-        t = self.t
-        est = self.estimates()
-        eta_det = max(est) if est else math.nan
-        if math.isfinite(eta_det):
-            if eta_det >= self.warn_eta:
-                if math.isnan(self._above_since):
-                    self._above_since = t
-                self._below_since = math.nan
+    def _on_batch(self) -> None:
+        now = time.monotonic()
+        sigs = self._take_all(self._sig_sub)
+        if sigs:
+            valid = True
+            for m in sigs:
+                i_eta, i_valid = self._signal_indices(m)
+                data = m.data
+                valid = valid and 0 <= i_valid < len(data) and data[i_valid] == 1.0
+                if 0 <= i_eta < len(data):
+                    self.eta_ctrl = float(data[i_eta])
+            self._sig_valid, self._sig_arrival = valid, now
+        # A batch may fall between two controller messages: the last verdict holds, but no longer
+        # than stale_after (a controller that went silent has no valid estimate).
+        self.ctrl_valid = self._sig_valid and now - self._sig_arrival <= self.detector.config.stale_after
+        newest = math.nan
+        period = 1.0 / self.rate_hz
+        for js in self._take_all(self._js_sub):
+            t = msgs.to_sec(js.header.stamp)
+            if math.isfinite(self._last_stamp):
+                if t <= self._last_stamp:
+                    continue  # a re-published or reordered sample: already used
+                if t - self._last_stamp > 1.5 * period:
+                    self.dropped += round((t - self._last_stamp) / period) - 1
+            self._last_stamp = t
+            v = js.velocity[0] if len(js.velocity) > 0 else math.nan
+            if len(js.effort) > 0:
+                u = js.effort[0]
             else:
-                self._above_since = math.nan
-                if eta_det < self.warn_eta / 2.0:
-                    self.onset = t
-                    if math.isnan(self._below_since):
-                        self._below_since = t
-            if not self.detected and math.isfinite(self._above_since) and t - self._above_since >= self.confirm_time:
-                self.detected = True
-                self.detected_at = t
-                onset = self.onset if math.isfinite(self.onset) else self._above_since
-                self.latency = t - onset
-                self.get_logger().warning(
-                    f"fault detected at t={t:.3f} s: eta_det={eta_det:.3f} (rls={self.rls.eta:.3f}, "
-                    f"controller={self.eta_ctrl:.3f}); detection took {self.latency:.3f} s from onset")
-                self._publish_status()
-            elif self.detected and math.isfinite(self._below_since) and t - self._below_since >= self.confirm_time:
-                self.detected = False
-                self.get_logger().info(f"fault cleared at t={t:.3f} s")
-        both = math.isfinite(eta_rls) and math.isfinite(self.eta_ctrl)
-        if both and abs(eta_rls - self.eta_ctrl) > self.disagree_eta:
-            if math.isnan(self._disagree_since):
-                self._disagree_since = t
-            if not self.disagree and t - self._disagree_since >= self.disagree_time:
-                self.disagree = True
-                self.get_logger().warning(f"estimates disagree: rls={eta_rls:.3f} controller={self.eta_ctrl:.3f}")
-        else:
-            self._disagree_since = math.nan
-            self.disagree = False
+                u = math.nan
+                self.no_effort += 1
+                if self.no_effort == 1:
+                    self.get_logger().warning("joint_states carries no effort (applied voltage): no RLS evidence")
+            self.rls.update(v * RPM_PER_RAD_S, u)
+            self.samples += 1
+            newest = t
+        if math.isfinite(newest):
+            self.detector.update(newest, now, self.rls.eta, self.eta_ctrl, self.ctrl_valid)
+            self._rls_msg.data = float(self.rls.eta)
+            self.pub_rls.publish(self._rls_msg)
+            self._fault_msg.data = self.detector.detected
+            self.pub_fault.publish(self._fault_msg)
+        self._report_changes(now)
 
-    def _publish_status(self) -> None:
-        est = self.estimates()
-        eta_det = max(est) if est else math.nan
-        if not math.isfinite(eta_det):
-            level, message = msgs.OK, "no estimate yet (motor unexcited or no data)"
-        elif eta_det >= self.error_eta:
-            level, message = msgs.ERROR, f"component fault: eta {eta_det:.2f} >= {self.error_eta:g}"
-        elif eta_det >= self.warn_eta:
-            level, message = msgs.WARN, f"component fault: eta {eta_det:.2f} >= {self.warn_eta:g}"
-        else:
-            level, message = msgs.OK, "no fault"
-        if self.disagree:
-            level = max(level, msgs.WARN)
-            message = "estimates disagree" if level == msgs.WARN else message + "; estimates disagree"
+    def _report_changes(self, now: float) -> None:
+        det = self.detector
+        if det.detected != self._last_detected:
+            self._last_detected = det.detected
+            if det.detected:
+                self.get_logger().warning(
+                    f"fault detected at t={det.detected_at:.3f} s: evidence {det.evidence:.3f} (rls={det.eta_rls:.3f}, "
+                    f"controller={det.eta_ctrl:.3f}, valid={det.ctrl_valid}); "
+                    f"detection took {det.latency:.3f} s from onset")
+            else:
+                self.get_logger().info(f"fault cleared at t={det.t:.3f} s")
+        if det.level(now) != self._last_level:
+            self._publish_status(now)
+
+    def _publish_status(self, now: float | None = None) -> None:
+        now = time.monotonic() if now is None else now
+        det = self.detector
+        level = det.level(now)
+        if level == msgs.STALE and self._last_level != msgs.STALE and det.samples > 0:
+            self.get_logger().warning(det.message(now))
+        self._last_level = level
         values = {
-            "eta_rls": self.rls.eta, "eta_rls_pole": self.rls.eta_pole, "eta_controller": self.eta_ctrl,
-            "fault_detected": self.detected, "detected_at": self.detected_at, "detection_latency_s": self.latency,
-            "estimates_agree": (not self.disagree), "t": self.t, "samples": self.samples,
-            "rls_windows": self.rls.windows, "dc_gain_rpm_per_volt": self.rls.dc_gain_rpm_per_volt,
+            "evidence": det.evidence, "evidence_rule": det.config.evidence, "eta_rls": self.rls.eta,
+            "eta_rls_pole": self.rls.eta_pole, "eta_controller": self.eta_ctrl, "controller_valid": self.ctrl_valid,
+            "fault_detected": det.detected, "detections": det.detections, "detected_at": det.detected_at,
+            "detection_latency_s": det.latency, "estimates_agree": not det.disagree, "t": det.t,
+            "input_age_s": now - det.last_arrival, "samples": self.samples, "dropped_samples": self.dropped,
+            "gaps": det.gaps, "rls_windows": self.rls.windows, "dc_gain_rpm_per_volt": self.rls.dc_gain_rpm_per_volt,
+            "warn_eta": det.config.warn_eta, "error_eta": det.config.error_eta,
         }
-        st = msgs.status("servo_fts: eta_monitor", level, message, values)
+        st = msgs.status(STATUS_NAME, level, det.message(now), values)
         self.pub_diag.publish(msgs.diagnostic_array(self.get_clock().now().to_msg(), [st]))
-        self.pub_fault.publish(Bool(data=self.detected))
+        self._fault_msg.data = det.detected
+        self.pub_fault.publish(self._fault_msg)
+
+    def destroy_node(self) -> None:
+        try:
+            self._inputs.destroy_node()
+        finally:
+            super().destroy_node()
 
 
 def main(args=None) -> None:
