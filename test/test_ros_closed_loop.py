@@ -13,7 +13,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from ros_harness import RosHarness, level, speed_rpm, stamp_sec, statuses, values
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Float64
+from std_msgs.msg import Bool, Float64, Float64MultiArray
 
 from servo_fts.core.faults import FaultEvent, FaultSchedule
 from servo_fts.core.gainsets import load_gain_set
@@ -103,21 +103,23 @@ def test_lockstep_reaches_setpoint_is_repeatable_and_matches_the_core_simulator(
 def test_monitor_reports_disagreeing_estimates(tmp_path):
     """Forged inputs: the speed says healthy (RLS eta ~ 0), the controller claims eta = 0.5."""
     from servo_fts.core.plant import PMSParams
-    from servo_fts.nodes.msgs import JOINT_NAME, stamp
+    from servo_fts.nodes.msgs import JOINT_NAME, SIGNAL_FIELDS, signals_msg, stamp
 
     with RosHarness(tmp_path) as h:
-        mon = h.start("eta_monitor", {"disagree_time": 0.5, "diagnostics_period_s": 0.1}, installed=False)
+        mon = h.start("eta_monitor", {"disagree_time": 0.5, "diagnostics_period_s": 0.1, "evidence": "rls"},
+                      installed=False)
         diag = h.client.subscribe("/diagnostics", DiagnosticArray)
         u = 1.0
         pubs = {t: h.client.node.create_publisher(m, t, SIGNAL_QOS) for t, m in
-                (("/applied_voltage", Float64), ("/eta_hat", Float64), ("/joint_states", JointState))}
+                (("/controller_signals", Float64MultiArray), ("/joint_states", JointState))}
         h.client.wait_for(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 20, "monitor",
                           procs=[mon])
         w = PMSParams().dc_gain_rpm_per_volt(0.0) * u / RPM_PER_RAD_S
+        sig = dict.fromkeys(SIGNAL_FIELDS, 0.0)
+        sig.update(eta_hat=0.5, eta_valid=1.0)  # a valid controller estimate (else it would not count)
         for k in range(1500):
-            pubs["/applied_voltage"].publish(Float64(data=u))
-            pubs["/eta_hat"].publish(Float64(data=0.5))
-            js = JointState(name=[JOINT_NAME], velocity=[w], position=[0.0])
+            pubs["/controller_signals"].publish(signals_msg([sig[f] for f in SIGNAL_FIELDS]))
+            js = JointState(name=[JOINT_NAME], velocity=[w], position=[0.0], effort=[u])  # effort: applied V
             js.header.stamp = stamp(k * 1e-3)
             pubs["/joint_states"].publish(js)
             if k % 10 == 0:
