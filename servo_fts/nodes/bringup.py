@@ -170,12 +170,16 @@ def main(args: list[str] | None = None) -> None:
         commands = {i: process_command(s, base) for i, s in enumerate(described.nodes) if s.factory is None}
     except (ValueError, FileNotFoundError) as exc:
         _fail(str(exc))
-    from servo_fts.nodes.runtime import spin
+    from servo_fts.nodes.runtime import one_line, spin
 
     with tempfile.TemporaryDirectory(prefix="servo_fts_bringup_") as tmp:
         ours = ros_arguments(described, base, Path(tmp) / "parameters.yaml")
         # Ours first and closed with "--": the user's own --ros-args come later and win.
-        rclpy.init(args=[argv[0], "--ros-args", *ours, "--", *ros])
+        try:
+            rclpy.init(args=[argv[0], "--ros-args", *ours, "--", *ros],
+                       signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        except Exception as exc:  # RCLError: a bad --ros-args or params file
+            _fail(f"cannot parse the ROS arguments: {one_line(exc)}")
         procs: list[subprocess.Popen] = []
         nodes: list[Any] = []
         try:

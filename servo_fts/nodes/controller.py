@@ -535,8 +535,10 @@ class ControllerNode(ManagedNode):
         n = self.count_publishers("joint_states")
         why = f"{n} publishers on joint_states: feedback ambiguous" if n > 1 else ""
         if why != self.ambiguous:
-            (self.get_logger().error if why else self.get_logger().info)(why or "one joint_states source again")
-            if not why:
+            if why:
+                self.get_logger().error(why)
+            else:
+                self.get_logger().info("one joint_states source again")
                 self._reset("")
                 self._ok_y = None
         self.ambiguous = why

@@ -51,6 +51,7 @@ from typing import Any
 from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.clock import Clock as RclClock
 from rclpy.clock import ClockType
+from rclpy.duration import Duration
 from rclpy.lifecycle import State, TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -363,8 +364,8 @@ class DriverNode(ManagedNode):
         if self.is_sim:
             sample = be.step(0.0, None)
             self._last_sample = sample
-            self._u_msg.data = 0.0
-            self.pub_u.publish(self._u_msg)
+            self._publish(sample)
+            self.pub_u.wait_for_all_acked(Duration(seconds=0.5))  # the last word reaches the recorder
         else:
             be.estop()
         be.close()

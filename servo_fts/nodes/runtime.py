@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import gc
 import os
+import re
 import signal
 import sys
 from collections.abc import Callable, Sequence
@@ -36,7 +37,7 @@ _MAX_ERROR = 300  # characters of an error message shown (a params file can make
 
 def one_line(exc: BaseException | str) -> str:
     """The first line of an error, bounded: never an unbounded value on the user's terminal."""
-    text = str(exc).strip().splitlines()
+    text = re.sub(r",? at /\S+:\d+", "", str(exc)).strip().splitlines()  # rcl's C source locations
     line = text[0] if text else type(exc).__name__
     return line if len(line) <= _MAX_ERROR else line[:_MAX_ERROR] + "..."
 
@@ -119,7 +120,10 @@ def spin(nodes: Sequence, multithreaded: bool = False) -> None:
 def init(args: Sequence[str] | None, own_options: Sequence[str] = ()) -> list[str]:
     """rclpy.init with our signal handling; returns the non-ROS arguments. Raises UserError."""
     argv = list(sys.argv if args is None else args)
-    extra = remove_ros_args(argv)[1:]
+    try:
+        extra = remove_ros_args(argv)[1:]
+    except Exception as exc:  # RCLInvalidROSArgsError: a bad --ros-args or params file
+        raise UserError(f"cannot parse the ROS arguments: {one_line(exc)}") from None
     unknown = [a for a in extra if a not in own_options]
     if unknown:
         raise UserError(f"unknown option {unknown[0]!r} (ROS arguments go after --ros-args)")

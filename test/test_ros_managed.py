@@ -1,0 +1,247 @@
+"""Managed nodes across processes: lifecycle transitions as `ros2 lifecycle set` drives them, arming
+through the pty bridge emulator, the e-stop, clean stops on signals, start errors, a second driver.
+
+Transitions go through the lifecycle_msgs services (/driver/change_state, /driver/get_state)
+exactly as `ros2 lifecycle set/get` call them.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from ros_harness import ROOT, RosHarness, level, ros_env, statuses, values
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+from servo_fts.hw.emulator import BridgeEmulator, EmulatorConfig
+from servo_fts.nodes.msgs import ERROR, JOINT_NAME, SIGNAL_QOS
+
+DRV = "servo_fts: driver"
+
+
+def call(h: RosHarness, srv_type, name: str, request, timeout: float = 20.0):
+    cli = h.client.node.create_client(srv_type, name)
+    try:
+        h.client.wait_for(lambda: cli.service_is_ready(), timeout, f"service {name}")
+        fut = cli.call_async(request)
+        h.client.wait_for(fut.done, timeout, f"answer of {name}")
+        return fut.result()
+    finally:
+        h.client.node.destroy_client(cli)
+
+
+def transition(h: RosHarness, node: str, tid: int) -> bool:
+    return call(h, ChangeState, f"/{node}/change_state", ChangeState.Request(transition=Transition(id=tid))).success
+
+
+def state(h: RosHarness, node: str) -> str:
+    return call(h, GetState, f"/{node}/get_state", GetState.Request()).current_state.label
+
+
+class Answerer:
+    """Plays the controller: answers every joint_states sample with `volts`, stamped with the sample."""
+
+    def __init__(self, h: RosHarness, volts: float = 1.0):
+        self.volts = volts
+        self.pub = h.client.node.create_publisher(JointState, "/voltage_command", 10)
+        self.samples = h.client.subscribe("/joint_states", JointState, SIGNAL_QOS, transform=self._answer)
+
+    def _answer(self, msg):
+        cmd = JointState(name=[JOINT_NAME], effort=[self.volts])
+        cmd.header.stamp = msg.header.stamp
+        self.pub.publish(cmd)
+        return msg
+
+
+def wait_u(h, emu, predicate, seconds, what):
+    h.client.wait_for(lambda: predicate(emu.u_pms), seconds, what)
+
+
+def holds(emu, predicate, seconds: float) -> bool:
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        if not predicate(emu.u_pms):
+            return False
+        time.sleep(0.005)
+    return True
+
+
+@pytest.fixture
+def emu(tmp_path):
+    e = BridgeEmulator(EmulatorConfig(heartbeat_ms=50), link=str(tmp_path / "pms")).start()
+    yield e
+    e.stop()
+
+
+def test_serial_rig_moves_only_when_activated(tmp_path, emu):
+    with RosHarness(tmp_path) as h:
+        # Not timing under test: a loaded CI box may run the serial loop slowly.
+        drv = h.start("driver", {"backend": "serial", "serial.port": emu.path, "rate_hz": 250.0,
+                                 "timing.min_rate_fraction": 0.05, "diagnostics_period_s": 0.1}, installed=False)
+        ans = Answerer(h, 1.0)
+        diag = h.client.subscribe("/diagnostics", DiagnosticArray)
+        assert state(h, "driver") == "unconfigured"  # autostart is false for serial
+        time.sleep(0.3)
+        assert emu.counts["hellos"] == 0 and emu.u_pms == 0.0
+        # configure: the port is opened and HELLO validated; inactive: measurements, never armed.
+        assert transition(h, "driver", Transition.TRANSITION_CONFIGURE)
+        h.client.wait_for(lambda: len(ans.samples) > 20, 20, "samples while inactive", procs=[drv])
+        assert state(h, "driver") == "inactive" and emu.counts["hellos"] >= 1
+        assert holds(emu, lambda u: u == 0.0, 0.5) and not emu.armed
+        # activate arms: the commands reach the motor.
+        assert transition(h, "driver", Transition.TRANSITION_ACTIVATE)
+        wait_u(h, emu, lambda u: u == 1.0, 10, "1 V at the PMS after activate")
+        # The cable goes and comes back: the driver leaves active and stays at 0 V until activated.
+        emu.vanish()
+        wait_u(h, emu, lambda u: u == 0.0, 5, "0 V after the link loss")
+        h.client.wait_for(lambda: state(h, "driver") == "inactive", 10, "driver leaves active")
+        emu.reappear()
+        h.client.wait_for(lambda: any("link" in s.message for s in statuses(diag, DRV) if level(s) == ERROR), 10,
+                          "ERROR naming the link")
+        time.sleep(1.0)  # reconnected meanwhile (reconnect_interval 0.2 s)
+        assert holds(emu, lambda u: u == 0.0, 1.0) and not emu.armed
+        assert transition(h, "driver", Transition.TRANSITION_ACTIVATE)
+        wait_u(h, emu, lambda u: u == 1.0, 10, "1 V after the explicit activate")
+        # deactivate: 0 V at once.
+        assert transition(h, "driver", Transition.TRANSITION_DEACTIVATE)
+        assert emu.u_pms == 0.0 and not emu.armed
+        # The e-stop latches from every state: active (it leaves active), inactive, unconfigured.
+        assert transition(h, "driver", Transition.TRANSITION_ACTIVATE)
+        wait_u(h, emu, lambda u: u == 1.0, 10, "1 V before the e-stop")
+        for expected in ("inactive", "inactive", "unconfigured"):
+            if expected == "unconfigured":
+                assert transition(h, "driver", Transition.TRANSITION_CLEANUP)
+            res = call(h, Trigger, "/driver/estop", Trigger.Request())
+            assert res.success and "latched" in res.message, res.message
+            assert holds(emu, lambda u: u == 0.0, 0.3) and not emu.armed
+            assert state(h, "driver") == expected
+        assert drv.alive()
+
+
+def test_sim_deactivate_gives_0v_within_a_period_and_controller_round_trip_is_bumpless(tmp_path):
+    with RosHarness(tmp_path) as h:
+        procs = [h.start("driver", {"timing.min_rate_fraction": 0.05}, installed=False),
+                 h.start("controller", {"controller_type": "pi", "setpoint_rpm": 1000.0}, installed=False)]
+        applied = h.client.subscribe("/applied_voltage", Float64, SIGNAL_QOS, transform=lambda m: m.data)
+        cmd = h.client.subscribe("/voltage_command", JointState, transform=lambda m: m.effort[0])
+        js = h.client.subscribe("/joint_states", JointState, SIGNAL_QOS,
+                                transform=lambda m: m.velocity[0] * 9.549296585513721)
+        h.client.wait_for(lambda: len(js) and abs(js.last() - 1000.0) < 20.0, 60, "1000 rpm", procs=procs)
+        # The controller leaves and comes back: its first command continues from where it was.
+        assert transition(h, "controller", Transition.TRANSITION_DEACTIVATE)
+        last = cmd.last()
+        n = len(cmd)
+        assert transition(h, "controller", Transition.TRANSITION_ACTIVATE)
+        h.client.wait_for(lambda: len(cmd) > n + 5, 10, "commands after activate")
+        first = cmd.messages()[n]
+        assert abs(first - last) <= 0.3, (last, cmd.messages()[n:n + 5])
+        # The driver deactivates: the next period already applies 0 V.
+        assert transition(h, "driver", Transition.TRANSITION_DEACTIVATE)
+        t0 = time.monotonic()
+        h.client.wait_for(lambda: [u for t, u in applied.items() if t > t0], 5, "a sample after deactivate")
+        after = [u for t, u in applied.items() if t > t0]
+        assert after[0] == 0.0 or (len(after) > 1 and after[1] == 0.0), after[:3]
+        time.sleep(0.2)
+        assert all(u == 0.0 for t, u in applied.items() if t > t0 + 0.05)
+
+
+@pytest.mark.parametrize("exe", ["driver", "controller", "eta_monitor", "bringup"])
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--ros-args", "-p", "rate_hz:=fast"], "rate_hz"),
+    (["--ros-args", "-p", "rate_hz:=0.0"], "rate_hz"),
+    (["--ros-args", "--params-file", "/nonexistent/params.yaml"], "params"),
+    (["--ros-args", "--params-file", "{bad}"], "params"),
+    (["--frobnicate"], "--frobnicate"),
+])
+def test_start_errors_are_one_line_exit_2(tmp_path, exe, args, needle):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("driver: {ros__parameters: [unclosed\n")
+    args = [str(bad) if a == "{bad}" else a for a in args]
+    p = subprocess.run([sys.executable, "-m", f"servo_fts.nodes.{exe}", *args], capture_output=True, text=True,
+                       timeout=120, cwd=ROOT, env={**os.environ, "ROS_DOMAIN_ID": "99"})
+    out = p.stdout + p.stderr
+    assert p.returncode == 2, out
+    assert "Traceback" not in out, out
+    errors = [ln for ln in p.stderr.splitlines() if ln.startswith(("error:", f"{exe}:"))]
+    assert len(errors) == 1 and needle in errors[0] and len(errors[0]) < 400, out
+
+
+def _started(h, exe, params=None):
+    return h.start(exe, params or {}, installed=True)
+
+
+@pytest.mark.parametrize(("how", "sig", "times"), [
+    ("installed", signal.SIGINT, 1), ("installed", signal.SIGTERM, 1),
+    ("launch", signal.SIGINT, 2),  # ros2 launch forwards a second SIGINT
+])
+def test_signals_stop_cleanly_with_0v_first(tmp_path, how, sig, times):
+    with RosHarness(tmp_path) as h:
+        drv = _started(h, "driver", {"timing.min_rate_fraction": 0.05})
+        ctrl = _started(h, "controller", {"controller_type": "pi", "setpoint_rpm": 800.0})
+        applied = h.client.subscribe("/applied_voltage", Float64, SIGNAL_QOS, transform=lambda m: m.data)
+        cmd = h.client.subscribe("/voltage_command", JointState, transform=lambda m: m.effort[0])
+        h.client.wait_for(lambda: len(applied) > 50 and len(cmd) > 50 and abs(applied.last() or 0.0) > 0.1, 60,
+                          "running", procs=[drv, ctrl])
+        for proc, rec in ((ctrl, cmd), (drv, applied)):
+            for _ in range(times):
+                proc.kill(sig)
+                time.sleep(0.05)
+            rc = proc.proc.wait(20)
+            out = proc.output()
+            assert rc == 0, out[-2000:]
+            assert "Traceback" not in out and "context is invalid" not in out, out[-2000:]
+            time.sleep(0.3)
+            assert rec.last() == 0.0, (proc.cmd, rec.messages()[-5:])
+
+
+def test_background_job_and_bringup_stop_on_sigint(tmp_path):
+    """A background job of a non-interactive shell starts with SIGINT ignored: it must still stop."""
+    script = tmp_path / "job.sh"
+    script.write_text(f'{sys.executable} -m servo_fts.nodes.driver & echo $! > {tmp_path}/pid; wait $!; '
+                      f'echo rc=$? > {tmp_path}/rc\n')
+    with RosHarness(tmp_path) as h:
+        job = subprocess.Popen(["bash", str(script)], env=ros_env(h.domain), cwd=ROOT,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        applied = h.client.subscribe("/applied_voltage", Float64, SIGNAL_QOS, transform=lambda m: m.data)
+        h.client.wait_for(lambda: (tmp_path / "pid").exists() and len(applied) > 20, 60, "driver job running")
+        pid = int((tmp_path / "pid").read_text())
+        os.kill(pid, signal.SIGINT)
+        job.wait(30)
+        assert (tmp_path / "rc").read_text().strip() == "rc=0", job.stderr.read()
+        assert "Traceback" not in job.stderr.read()
+        bring = h.start("bringup", {"controller:setpoint_rpm": 500.0}, installed=True)
+        h.client.wait_for(lambda: len(applied) > 200, 60, "bringup running", procs=[bring])
+        bring.kill(signal.SIGINT)
+        assert bring.proc.wait(20) == 0, bring.output()[-2000:]
+        assert "Traceback" not in bring.output()
+
+
+def test_a_second_driver_makes_the_feedback_ambiguous(tmp_path):
+    with RosHarness(tmp_path) as h:
+        ctrl = h.start("controller", {"controller_type": "pi", "setpoint_rpm": 800.0, "diagnostics_period_s": 0.1},
+                       installed=False)
+        diag = h.client.subscribe("/diagnostics", DiagnosticArray)
+        cmd = h.client.subscribe("/voltage_command", JointState, transform=lambda m: m.effort[0])
+        drivers = [h.start("driver", {"timing.min_rate_fraction": 0.05}, installed=False, tag=f"driver_{i}")
+                   for i in range(2)]
+        h.client.wait_for(lambda: any(level(s) == ERROR and "publishers on joint_states" in s.message
+                                      for s in statuses(diag, "servo_fts: controller")), 60, "ERROR: ambiguous",
+                          procs=[ctrl, *drivers])
+        t0 = time.monotonic()
+        h.client.wait_for(lambda: len([u for t, u in cmd.items() if t > t0]) > 20, 10, "commands")
+        assert all(u == 0.0 for t, u in cmd.items() if t > t0 + 0.1)
+        drivers[1].stop()
+        h.client.wait_for(lambda: statuses(diag, "servo_fts: controller")
+                          and "ambiguous" not in statuses(diag, "servo_fts: controller")[-1].message, 30,
+                          "one source again")
+        st = statuses(diag, "servo_fts: controller")[-1]
+        assert int(values(st)["steps"]) > 0
