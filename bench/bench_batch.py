@@ -8,7 +8,9 @@ Measures, in one run on this machine (side by side, so both sides see the same l
    and `--runs` such runs (seeds 0..runs-1, eta = 0.5, 1200 rpm) through `simulate_batch` on a
    pool of `--workers` processes (pool started before the clock). Loop steps per second of each,
    and their ratio. For ADFTSMC-2 the two are interleaved `--repeat` times and the median of the
-   pairs' ratios is reported (load from other processes hits both sides alike).
+   pairs' ratios is reported (load from other processes hits both sides alike). Also the CPU
+   time (time.process_time) of one chunk in this process, scaled to 10,000 runs: what the batch
+   costs whatever the load, i.e. the wall time on idle cores is about that / --workers.
 2. OpenSMC 2.0.0 (PyPI `opensmc`, pinned in requirements.txt): the same smc_sat law (its
    LinearSurface and Saturation reaching law plus the model's equivalent control, input limited
    to +-2.5 V) on the same PMS speed model (x1 rpm, x2 rpm/s, eq. 2.18), as an OpenSMC `Plant`,
@@ -36,7 +38,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.bench_core import cpu_model
-from servo_fts.core.batch import BatchSpec, simulate_batch
+from servo_fts.core.batch import BatchSpec, simulate_batch, simulate_chunk
 from servo_fts.core.gainsets import load_gain_set
 from servo_fts.core.laws import LAW_NAMES
 from servo_fts.core.plant import ModelCoefficients, PMSParams
@@ -62,6 +64,14 @@ def batch_time(sc: Scenario, runs: int, pool, chunk_runs: int) -> tuple[float, f
     t0 = time.perf_counter()
     res = simulate_batch(spec, pool, chunk_runs)
     return time.perf_counter() - t0, float(np.mean(res.metrics["success"]))
+
+
+def chunk_cpu(sc: Scenario, runs: int) -> float:
+    """CPU seconds of one chunk of `runs` runs in this process."""
+    spec = BatchSpec(sc, runs, {"seed": np.arange(runs)})
+    c0 = time.process_time()
+    simulate_chunk(spec)
+    return time.process_time() - c0
 
 
 def opensmc_loop():
@@ -127,7 +137,11 @@ def main() -> None:
             t_s = statistics.median(p[0] for p in pairs)
             t_b = statistics.median(p[1] for p in pairs)
             ratio = statistics.median((args.runs * steps / p[1]) / (steps / p[0]) for p in pairs)
-            rows.append((law, t_s, t_b, ratio, succ, len(pairs)))
+            cpu = chunk_cpu(sc, args.chunk_runs) * 10_000 / args.chunk_runs
+            c0 = time.process_time()
+            scalar_time(sc, 3)
+            cpu_scalar = (time.process_time() - c0) / 3
+            rows.append((law, t_s, t_b, ratio, succ, len(pairs), cpu, cpu_scalar))
             print(f"  {law}: scalar {t_s * 1e3:.1f} ms/run, batch {t_b:.2f} s / {args.runs} runs, {ratio:.0f}x",
                   file=sys.stderr)
     osmc = None
@@ -149,14 +163,16 @@ def main() -> None:
 
     print(f"machine: {cpu_model()}, {os.cpu_count()} CPUs; load average before {load0:.2f}, after {load1:.2f}; "
           f"{args.runs} runs x 2 s at 1 kHz per batch, {args.workers} worker processes, chunks of {args.chunk_runs}")
-    print("| law | scalar: ms per run | scalar steps/s | batch: wall | batch steps/s | ratio | success |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
-    for law, t_s, t_b, ratio, succ, n in rows:
+    print("| law | scalar: ms per run | scalar steps/s | batch: wall | batch steps/s | ratio | success "
+          "| CPU s per 10,000 runs: batch / scalar |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for law, t_s, t_b, ratio, succ, n, cpu, cpu_s in rows:
         note = f" (median of {n} pairs)" if n > 1 else ""
         print(f"| {law} | {t_s * 1e3:.1f} | {steps / t_s / 1e3:.0f} k | {t_b:.2f} s | "
-              f"{args.runs * steps / t_b / 1e6:.2f} M | {ratio:.0f}x{note} | {100 * succ:.0f} % |")
+              f"{args.runs * steps / t_b / 1e6:.2f} M | {ratio:.0f}x{note} | {100 * succ:.0f} % "
+              f"| {cpu:.1f} / {cpu_s * 1e4:.0f} |")
     ok = True
-    for law, _, t_b, ratio, _, _ in rows:
+    for law, _, t_b, ratio, _, _, _, _ in rows:
         if law == "adftsmc2":
             ok = t_b <= 5.0 * args.runs / 10_000 and ratio >= 20.0
             print(f"ADFTSMC-2 goal (<= 5 s per 10,000 runs, >= 20x): {'met' if ok else 'MISSED'}")
@@ -166,7 +182,7 @@ def main() -> None:
         print(f"OpenSMC 2.0.0 Simulator (RK4), smc_sat on the PMS model, {n_o} steps: {t_o * 1e3:.1f} ms per run, "
               f"{n_o / t_o / 1e3:.0f} k steps/s; final speed {final:.1f} rpm (set point 1200)")
         if "smc_sat" in by_law:
-            _, t_s, t_b, _, _, _ = by_law["smc_sat"]
+            _, t_s, t_b = by_law["smc_sat"][:3]
             print(f"| ours / OpenSMC (smc_sat) | scalar {(steps / t_s) / (n_o / t_o):.1f}x | "
                   f"batch {(args.runs * steps / t_b) / (n_o / t_o):.0f}x |")
             ours = float(np.mean(simulate(scenario("smc_sat")).speed[-500:]))

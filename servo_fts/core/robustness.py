@@ -107,7 +107,7 @@ class Axis:
         """The axis coordinates on a grid (factors for a relative axis)."""
         if self.kind == "values":
             return np.array(self.values)
-        pts = np.linspace(self.low, self.high, self.points)
+        pts = np.round(np.linspace(self.low, self.high, self.points), 12)  # 0.8, not 0.7999999999999999
         return np.unique(np.round(pts)) if self.integer else pts
 
     def draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
