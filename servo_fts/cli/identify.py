@@ -88,7 +88,14 @@ def _read_bag(path: Path, corner_rad_s: float) -> tuple[np.ndarray, np.ndarray, 
     speed = unfilter(js.velocity[:n], corner_rad_s, dt)  # aligned with samples 1..n-1
     # applied_voltage(k) is what acted during the sample that ended with joint_states(k):
     # u[k+1] was held over [t_k, t_k+1).
-    return t[1:n - 1] - t[1], u[2:n], speed[:-1], js.position[1 : n - 1]
+    t_, u_, w_, pos_ = t[1:n - 1] - t[1], u[2:n], speed[:-1], js.position[1 : n - 1]
+    # A rig's failed exchanges arrive as nan samples (the serial backend's Sample.ok = False);
+    # they and the neighbours the filter inversion touched are left out, the fit takes the
+    # remaining samples at their own times.
+    keep = np.isfinite(t_) & np.isfinite(u_) & np.isfinite(w_) & np.isfinite(pos_)
+    if keep.sum() < 0.9 * keep.size:
+        raise ValueError(f"{path}: {keep.size - int(keep.sum())} of {keep.size} samples are missing or non-finite")
+    return t_[keep], u_[keep], w_[keep], pos_[keep]
 
 
 def main(argv: list[str] | None = None) -> int:
