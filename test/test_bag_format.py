@@ -478,12 +478,14 @@ def test_random_options_never_traceback(argv: list[str]) -> None:
     from servo_fts.bagfile import reindex as reindex_mod
     from servo_fts.experiments import analyze as analyze_mod
 
+    import tempfile
+
+    out = Path(tempfile.mkdtemp(prefix="servo_fts_opts_")) / "x"
     for main in (analyze_mod.main, reindex_mod.main):
         err = io.StringIO()
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
             try:
-                rc = main(["--no-figures", "-o", "/nonexistent_dir_for_test/x", *argv] if main is analyze_mod.main
-                          else argv)
+                rc = main(["--no-figures", "-o", str(out), *argv] if main is analyze_mod.main else argv)
             except SystemExit as exc:  # argparse's usage error
                 rc = exc.code
         assert rc in (0, 1, 2), (argv, rc, err.getvalue())
