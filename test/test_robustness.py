@@ -96,6 +96,7 @@ def test_monte_carlo_draws_are_seeded_and_in_range():
     ({"mode": "exhaustive"}, "mode: expected one of"),
     ({"scenario": {"duration": -1.0}}, "scenario.duration"),
     ({"heatmap": ["plant.J_t", "seed"]}, "heatmap: 'seed' is not one of the axes"),
+    ({"axes": {"gains.p1": {"relative": [0.5, 2.0]}}}, "axes.gains.p1: unknown batch value"),  # smc_sign has no p1
 ])
 def test_bad_sweep_files_name_the_field_and_exit_2(tmp_path, capsys, change, field):
     sweep = _write(tmp_path, {**SMALL, **change})

@@ -81,7 +81,7 @@ _EXTRA_SPECS: dict[str, ParamSpec] = {
     "reference.value": ParamSpec("rpm", -4050.0, 4050.0, "set point after the step"),
     "reference.initial": ParamSpec("rpm", -4050.0, 4050.0, "set point before the step"),
     "reference.t": ParamSpec("s", 0.0, 3600.0, "time of the set-point step"),
-    "seed": ParamSpec("1", 0, 2**63 - 1, "noise seed"),
+    "seed": ParamSpec("1", 0, 2**53, "noise seed"),  # exact in a float64 column
     "rate_hz": ParamSpec("Hz", 1.0, 1e6, "sample rate"),
     "u_limit": ParamSpec("V", 1e-3, 24.0, "controller output limit"),
     "delay_samples": ParamSpec("samples", 0, MAX_DELAY, "input delay"),

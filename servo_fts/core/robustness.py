@@ -171,7 +171,8 @@ class Sweep:
         settle_band = _number("settle_band", d.get("settle_band", 0.02))
         sweep = Sweep(tuple(laws), gain_set, scenario, mode, samples, repeats, seed, axes, None, ss_window,
                       settle_band, str(d.get("description", "")))
-        sweep.spec(laws[0])  # validates the scenario, the axes' keys and ranges against the first law
+        for law in laws:  # the scenario, the axes' keys and ranges, for every law (gains.* differ)
+            sweep.spec(law)
         heat = d.get("heatmap")
         if heat is None:
             heatmap = (axes[0].key, axes[1].key) if len(axes) >= 2 else None
