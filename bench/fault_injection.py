@@ -677,6 +677,22 @@ def group_bags(tmp: Path, seeds: int) -> None:
     keep = sum(n for i, (c_lo, c_hi, n) in enumerate(chunks) if i != bad and c_hi <= cut)
     _bag_case(f"truncated at 70 % with chunk {bad} damaged, reindex --no-backup", bag, tmp / "an_trunc", None,
               keep, total, no_backup=True)
+    # a "billion laughs" metadata.yaml next to an intact .mcap
+    bag = tmp / "metadata_bomb"
+    shutil.copytree(base, bag)
+    laughs = "".join(line[4:] + "\n" for line in BILLION_LAUGHS.splitlines()[2:-1])
+    (bag / "metadata.yaml").write_text(laughs + "rosbag2_bagfile_information: *a9\n")
+    for tool, args in (("analyze", [bag, "-o", tmp / "an_bomb", "--no-figures"]), ("reindex", [bag])):
+        def meta_case(tool=tool, args=args) -> tuple[str, str]:
+            r = run(exe(tool, *args), timeout=60)
+            one_line = len(r.lines()) <= 1
+            ok = (not r.timed_out and r.peak_rss_mb < 500 and "Traceback" not in r.err
+                  and (r.rc == 0 or (r.rc == 2 and one_line)))
+            return ("held" if ok else "failed"), r.brief()
+
+        guarded("bags", f"{tool}: a billion-laughs metadata.yaml beside an intact .mcap",
+                "ends within 60 s under 500 MB, no traceback: works from the .mcap or refuses in one line (exit 2)",
+                meta_case)
 
 
 def _bag_case(title: str, bag: Path, an_out: Path, intact_metrics: str | None, keep: int, total: int,
