@@ -1,6 +1,23 @@
-"""The firmware builds: the portable core cross-compiles for the Due's Cortex-M3 with warnings as
-errors and uses no Arduino header; the sketch's board layer compiles against it; a missing
-compiler is one clear line; the host programs refuse bad options in one line."""
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The firmware builds.
+
+The portable core cross-compiles for the Due's Cortex-M3 with warnings as errors and uses no
+Arduino header; the sketch's board layer compiles against it; a missing compiler is one clear
+line; the host programs refuse bad options in one line.
+"""
 
 from __future__ import annotations
 
@@ -61,7 +78,7 @@ def test_sketch_board_layer_compiles_against_the_core():
 
 
 def _path_without(d: Path, *tools: str) -> str:
-    """A PATH (the folder `d`) with the shell tools the build script uses but none of `tools`."""
+    """Make a PATH (the folder `d`) with the shell tools the build script uses but none of `tools`."""
     for t in ("bash", "dirname", "mkdir", "flock", "mv", "rm", "cat"):
         p = shutil.which(t)
         if p and not (d / t).exists():

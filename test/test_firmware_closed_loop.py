@@ -1,5 +1,21 @@
-"""A closed loop through the host-built firmware: the controller (SpeedController, in this process,
-through SerialBackend on the pty) commands the firmware; the firmware's DAC code, through the
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""A closed loop through the host-built firmware holds the set point as over the emulator.
+
+The controller (SpeedController, in this process, through SerialBackend on the pty) commands the
+firmware; the firmware's DAC code, through the
 modelled output stage, drives the core plant (its own process, on the analog bus); the plant's
 tacho voltage, through the modelled 12-bit ADC, is what the firmware samples and reports. The
 same loop over the Python bridge_emulator is the reference: both must hold the set point.
@@ -52,7 +68,7 @@ def connect(path: str) -> SerialBackend:
 
 
 def paced_loop(be: SerialBackend, ctrl: SpeedController, n: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """n steps at 1 kHz; returns speed [rpm], ok flags and how many re-arms a stall needed."""
+    """Run `n` steps at 1 kHz; return speed [rpm], ok flags and how many re-arms a stall needed."""
     s = be.read()
     y = np.full(n, np.nan)
     ok = np.zeros(n, dtype=bool)
@@ -76,9 +92,12 @@ def paced_loop(be: SerialBackend, ctrl: SpeedController, n: int) -> tuple[np.nda
 
 
 def hold_set_point(be: SerialBackend, law: str, gains) -> tuple[float, float, dict]:
-    """Run the loop N steps, then (bounded, up to 5 s more) until the last 100 samples average
-    within 2 % of R; then 500 more steps: their mean and their median absolute deviation (rpm; a
-    robust spread: a stall of this process on a loaded machine leaves a transient, not a drift)."""
+    """Run the loop to the set point and hold it; return the held mean, spread (rpm) and health.
+
+    N steps, then (bounded, up to 5 s more) until the last 100 samples average within 2 % of R;
+    then 500 more steps: their mean and their median absolute deviation (a robust spread: a
+    stall of this process on a loaded machine leaves a transient, not a drift).
+    """
     ctrl = SpeedController(ControllerConfig(law=law), gains)
     y, ok, rearms = paced_loop(be, ctrl, N)
     tail = np.nanmean(y[-100:])

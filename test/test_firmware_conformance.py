@@ -1,6 +1,22 @@
-"""One set of protocol tests, run against both bridges: the Python `bridge_emulator` and the real
-firmware core built for the host (scripts/build_firmware.sh host, a process on a pty with the core
-plant on its simulated analog pins). Where they disagree, one of them is wrong.
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""One set of protocol tests, run against both bridges.
+
+The bridges: the Python `bridge_emulator` and the real firmware core built for the host
+(scripts/build_firmware.sh host, a process on a pty with the core plant on its simulated analog
+pins). Where they disagree, one of them is wrong.
 
 Each test talks to the bridge through `SerialBackend` (as the driver does) or, for what the backend
 never sends (bad CRCs, unknown types, a wrong version), through raw frames on the same port. The
@@ -104,8 +120,11 @@ def connect(path: str) -> SerialBackend:
 
 
 def drive_armed(be: SerialBackend, bridge, u: float = 1.0) -> None:
-    """arm() and step `u` until the PMS input follows. Retried (bounded) when a stall of this
-    process longer than the heartbeat let the watchdog disarm the bridge in between."""
+    """Call arm() and step `u` until the PMS input follows.
+
+    Retried (bounded) when a stall of this process longer than the heartbeat let the watchdog
+    disarm the bridge in between.
+    """
     for _ in range(5):
         assert be.arm(), be.health()
         if wait_for(lambda: abs(bridge.u_pms - u) <= DAC_LSB_V, 0.2, lambda: be.step(u)):
@@ -231,8 +250,11 @@ def test_set_voltage_drives_only_while_armed_and_is_clamped(bridge):
 
 
 def test_samples_report_the_motor(bridge):
-    """A held 1 V spins the motor: the samples' clock advances, the speed and angle follow the
-    plant behind the bridge (the firmware's through its ADC, 12 bits: ~2.4 rpm per code)."""
+    """A held 1 V spins the motor, and the samples show it.
+
+    The samples' clock advances, the speed and angle follow the plant behind the bridge (the
+    firmware's through its ADC, 12 bits: ~2.4 rpm per code).
+    """
     with connect(bridge.path) as be:
         assert be.arm()
         samples = hold(be, 1.0, 0.6)

@@ -1,9 +1,25 @@
-"""Fuzzing both parsers with random and mutated frames: the firmware core's (C++, a seeded generator
-in firmware/host/fuzz_core.cpp, built with AddressSanitizer/UBSan where the compiler has them) and
-the Python one (hypothesis, through the emulator's receive path). Each sees at least
-100,000 frames. Properties, on both sides: no crash, no hang (every run is bounded), no output
-while disarmed, every valid frame answered exactly once, every bad frame counted (and not
-answered), every byte accounted for. And fed the same chunks, the two parsers agree exactly.
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Fuzzing both parsers with random and mutated frames.
+
+The firmware core's parser (C++, a seeded generator in firmware/host/fuzz_core.cpp, built with
+AddressSanitizer/UBSan where the compiler has them) and the Python one (hypothesis, through the
+emulator's receive path) each see at least 100,000 frames. Properties, on both sides: no crash,
+no hang (every run is bounded), no output while disarmed, every valid frame answered exactly
+once, every bad frame counted (and not answered), every byte accounted for. And fed the same
+chunks, the two parsers agree exactly.
 """
 
 from __future__ import annotations
@@ -40,8 +56,11 @@ def _fuzz_binary() -> str:
 
 
 def holds_valid_frame(b: bytes, before: int) -> bool:
-    """A frame with a valid header and CRC starting before offset `before` (a mutation accident:
-    e.g. a frame cut one CRC byte short whose CRC high byte is the next frame's SOF)."""
+    """Tell whether a frame with a valid header and CRC starts before offset `before`.
+
+    That is a mutation accident: e.g. a frame cut one CRC byte short whose CRC high byte is the
+    next frame's SOF.
+    """
     for i in range(min(before, len(b))):
         if b[i] != wire.SOF or i + wire.OVERHEAD > len(b):
             continue
@@ -97,8 +116,11 @@ def test_cpp_core_fuzz_100k_frames():
 
 
 def test_cpp_fuzz_harness_catches_a_lost_frame():
-    """The harness is not a no-op: with 1 % of its resync frames corrupted after generation (so the
-    bridge rightly drops them) its checks must report the missing reply."""
+    """The harness is not a no-op.
+
+    With 1 % of its resync frames corrupted after generation (so the bridge rightly drops them)
+    its checks must report the missing reply.
+    """
     exe = _fuzz_binary()
     r = subprocess.run([exe, "--seed", "3", "--frames", "20000", "--self-check"], capture_output=True, text=True,
                        timeout=120)
@@ -148,10 +170,13 @@ def test_cpp_parser_agrees_with_python_decoder():
 
 _fed = {"units": 0}
 
+
 def _batch(bad_share: float, junk_share: float, seed: int, extra: list[bytes], n: int = 200):
-    """n units (is_bad, bad bytes, a valid frame of a request TYPE other than ARM), expanded from a
-    seed (hypothesis draws the seed, the mix and a few structured bad units of its own, `extra`:
-    drawing every unit through hypothesis would cost ~1.6 ms each)."""
+    """Expand a seed into `n` units (is_bad, bad bytes, a valid frame of a TYPE other than ARM).
+
+    Hypothesis draws the seed, the mix and a few structured bad units of its own (`extra`):
+    drawing every unit through hypothesis would cost ~1.6 ms each.
+    """
     rng = random.Random(seed)
     out = []
     for _ in range(n):
@@ -182,7 +207,8 @@ class Feeder:
 
     The emulator's own receive path (poll -> Decoder -> at-most-once check -> handler -> send) on a
     socket pair instead of its pty: a pty delivers through the kernel's flip buffer a little later,
-    which would make 100,000 exchanges take minutes of waiting instead of seconds of work."""
+    which would make 100,000 exchanges take minutes of waiting instead of seconds of work.
+    """
 
     def __init__(self):
         self.emu = BridgeEmulator(EmulatorConfig(heartbeat_ms=60_000))

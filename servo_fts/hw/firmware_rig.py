@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The host-built bridge firmware as a process, with the core plant on its analog pins.
 
 `scripts/build_firmware.sh host` compiles the firmware's portable core (firmware/pms_bridge/
@@ -39,12 +53,12 @@ BUILD_SCRIPT = ROOT / "scripts" / "build_firmware.sh"
 BUS_MAGIC = 0x41534D50  # "PMSA"
 BUS_SIZE = 128
 # name -> (offset, struct code); the C++ struct pms::AnalogBus, every field 32 bits
-_FIELDS = dict((name, (4 * i, code)) for i, (name, code) in enumerate([
+_FIELDS = {name: (4 * i, code) for i, (name, code) in enumerate([
     ("magic", "I"), ("version", "I"), ("tacho_v", "f"), ("enc_counts", "i"), ("estop_in", "I"),
     ("relay", "I"), ("dac_code", "I"), ("pms_v", "f"), ("armed", "I"), ("status", "I"), ("rx_errors", "I"),
     ("hb_timeouts", "I"), ("now_us", "I"), ("last_rx_us", "I"), ("relay_open_us", "I"), ("loops", "I"),
     ("tx_dropped", "I"), ("plant_rpm", "f"), ("plant_steps", "I"),
-]))
+])}
 
 
 class FirmwareBuildError(RuntimeError):
@@ -173,7 +187,7 @@ class HostFirmware:
 
 def run_plant(bus: AnalogBus, period_us: int = 1000, tacho_v_per_krpm: float = 3.0, encoder_cpr: int = 0,
               seed: int = 0, params: PMSParams | None = None, duration: float | None = None) -> None:
-    """The motor behind the analog pins, in wall-clock time (blocking until SIGTERM or duration)."""
+    """Run the motor behind the analog pins in wall-clock time (blocks until SIGTERM or duration)."""
     dt = period_us * 1e-6
     plant = PMSPlant(params or PMSParams(), dt)
     sensor = SpeedSensor(SensorParams(), dt, seed=seed)

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """PMS bridge wire protocol, version 1.1 (the normative text is docs/serial.md).
 
 One frame on the wire::
@@ -79,10 +93,11 @@ class Capability(IntFlag):
 # ---- CRC -----------------------------------------------------------------------------------
 
 def crc16_ccitt(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
-    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, MSB first, no final xor).
+    """Return the CRC-16/CCITT-FALSE of `data` (poly 0x1021, init 0xFFFF, MSB first, no final xor).
 
     `binascii.crc_hqx` computes exactly this polynomial, unreflected and without a final xor, in C;
-    only the initial value differs by convention, so it is passed in."""
+    only the initial value differs by convention, so it is passed in.
+    """
     return binascii.crc_hqx(data, crc)
 
 
@@ -209,7 +224,7 @@ class Frame:
     payload: bytes = b""
 
     def message(self):
-        """The decoded payload object (None for the empty-payload types)."""
+        """Return the decoded payload object (None for the empty-payload types)."""
         cls = _PAYLOAD_CLS.get(self.type)
         return cls.unpack(self.payload) if cls is not None else None
 
