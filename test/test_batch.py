@@ -145,3 +145,15 @@ def test_chunking_does_not_change_the_numbers(law):
 def test_bad_batch_values_are_refused_by_name(values, match):
     with pytest.raises(ValueError, match=match):
         BatchSpec(_scenario("adftsmc2"), 2, values)
+
+
+def test_a_set_point_step_mid_run_and_its_metrics():
+    sc = Scenario.from_dict({"law": "adftsmc2", "reference": [{"t": 0.45, "value": 1500.0}], "duration": 1.5})
+    res = simulate(sc)
+    b = simulate_batch(BatchSpec(sc, 1, record=TRACES))
+    _assert_traces_equal(b, 0, res)
+    m, bm = metrics_of(res), b.run(0)
+    assert m.step_time == pytest.approx(0.45)
+    for ours, theirs in (("settling_time", m.settling_time), ("overshoot_pct", m.overshoot_pct),
+                         ("iae", m.iae), ("sse", m.sse_rpm)):
+        assert bm[ours] == pytest.approx(theirs), ours
