@@ -54,7 +54,7 @@ from servo_fts.core.gainsets import GAIN_SETS, gain_set_path, load_gain_set, rea
 from servo_fts.core.laws import LAW_NAMES, LAWS, make_gains, make_law
 from servo_fts.core.plant import RPM_PER_RAD_S, PMSParams
 from servo_fts.core.supervisor import Mode, SupervisedController, SupervisorParams, check_gains, driven_variable
-from servo_fts.core.timing import AgeStats
+from servo_fts.core.timing import AgeStats, LoopTiming, TimingParams
 from servo_fts.nodes import msgs
 from servo_fts.nodes.params import ManagedNode, declare, declare_dataclass, descriptor, finite
 from servo_fts.nodes.runtime import PASS_THROUGH, run_node
@@ -230,6 +230,7 @@ class ControllerNode(ManagedNode):
         self._ok_t = 0.0
         self._cand: list[tuple[float, float]] = []  # rejected but mutually consistent samples
         self.ages = AgeStats(self.max_age)
+        self.timing = LoopTiming(TimingParams(rate_hz=v["rate_hz"]))  # over the stamps of the samples stepped
         self._prev_driven: float | None = None
 
         self.pub_u = self.create_publisher(JointState, "voltage_command", msgs.CONTROL_QOS)
@@ -439,6 +440,7 @@ class ControllerNode(ManagedNode):
             self._publish_u(0.0)
             return
         self.c["steps"] += 1
+        self.timing.tick(t)
         if out.valid:
             self._last_valid_wall = time.monotonic()
             self._started = True
@@ -574,8 +576,14 @@ class ControllerNode(ManagedNode):
             "feedback_age_s": silent, "gaps": self.sc.ctrl.gaps, **self.c, **self.ages.window(),
             "max_sample_age_s": self.max_age,
         }
-        st = msgs.status("servo_fts: controller", level, message, values)
-        self.pub_diag.publish(msgs.diagnostic_array(self.get_clock().now().to_msg(), [st]))
+        statuses = [msgs.status("servo_fts: controller", level, message, values)]
+        if self._last_t is not None and self.active:
+            self.timing.window(self._last_t)
+            t_level, t_message = self.timing.health(self._last_t)
+            # Reported here; the driver is the one that stops a loop that cannot keep up.
+            statuses.append(msgs.status("servo_fts: controller loop", min(t_level, msgs.WARN), t_message,
+                                        self.timing.values()))
+        self.pub_diag.publish(msgs.diagnostic_array(self.get_clock().now().to_msg(), statuses))
 
 
 def main(args=None) -> None:

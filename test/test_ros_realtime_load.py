@@ -1,0 +1,138 @@
+"""Real time as a rig lives it: the three nodes at 1 kHz with both cores saturated by other work, and
+separately with the controller frozen by SIGSTOP for 50-200 ms at random times, for every law.
+
+What must hold (docs/ros.md, "Real time under load"): after the start the speed stays within BAND
+of the set point, or the system stops at 0 V with an ERROR on /diagnostics -- never a reversal,
+never a speed outside the band while every diagnostic says OK. The driver's diagnostics report the
+achieved loop rate throughout. bench/bench_realtime.py runs the same longer and reports late periods.
+"""
+
+from __future__ import annotations
+
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from ros_harness import RosHarness, level, statuses, values
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from servo_fts.core.laws import LAW_NAMES
+from servo_fts.core.plant import RPM_PER_RAD_S
+from servo_fts.nodes.msgs import ERROR, SIGNAL_QOS
+
+SETPOINT = 1200.0  # rpm
+BAND = 250.0  # rpm: the documented band under load (docs/ros.md)
+SETTLE_S = 1.5  # s after the first sample before the band applies
+RUN_S = 8.0  # s of loaded running per law
+CATCH_S = 0.5  # s from the speed leaving +-100 rpm to the ERROR naming the loss of control (docs/ros.md)
+
+
+def busy_cores(n: int = 2) -> list[subprocess.Popen]:
+    """n processes that each keep a core busy (the load generator), at the same priority as the nodes."""
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+
+
+def stop_all(procs) -> None:
+    for p in procs:
+        p.kill()
+        p.wait(5)
+
+
+def judge(speeds: list[tuple[float, float]], applied: list[tuple[float, float]], diags) -> str:
+    """'held' or 'stopped' (with the reason), else raise: a reversal, or out of band with no ERROR."""
+    t0 = speeds[0][0]
+    w = np.array([v for t, v in speeds if t > t0 + SETTLE_S])
+    assert w.size > 100, "too few samples"
+    assert w.min() > -50.0, f"reversal: {w.min():.0f} rpm"
+    errors = [s for s in diags if level(s) == ERROR]
+    out = np.abs(w - SETPOINT) > BAND
+    if not out.any():
+        return "held"
+    assert errors, f"{out.mean():.1%} of samples outside +-{BAND:g} rpm with no ERROR on /diagnostics"
+    assert applied and applied[-1][1] == 0.0, "out of band with an ERROR, but the motor was not stopped"
+    return "stopped: " + errors[0].message
+
+
+def run_loaded(tmp_path, law: str, disturb: str) -> str:
+    with RosHarness(tmp_path) as h:
+        procs = [h.start("driver", {"diagnostics_period_s": 0.5}),
+                 h.start("controller", {"controller_type": law, "setpoint_rpm": SETPOINT}),
+                 h.start("eta_monitor")]
+        js = h.client.subscribe("/joint_states", JointState, SIGNAL_QOS,
+                                transform=lambda m: m.velocity[0] * RPM_PER_RAD_S)
+        applied = h.client.subscribe("/applied_voltage", Float64, SIGNAL_QOS, transform=lambda m: m.data)
+        diag = h.client.subscribe("/diagnostics", DiagnosticArray)
+        h.client.wait_for(lambda: len(js) > 100 and abs(js.last() - SETPOINT) < 50.0, 60, "set point",
+                          procs=procs)
+        load = busy_cores(2) if disturb == "load" else []
+        rng = random.Random(law)
+        try:
+            t_end = time.monotonic() + RUN_S
+            while time.monotonic() < t_end:
+                if disturb == "sigstop":
+                    time.sleep(rng.uniform(0.5, 1.5))
+                    procs[1].kill(signal.SIGSTOP)
+                    time.sleep(rng.uniform(0.05, 0.2))
+                    procs[1].kill(signal.SIGCONT)
+                else:
+                    time.sleep(0.2)
+                for p in procs:
+                    assert p.alive(), p.output()[-2000:]
+        finally:
+            if load:
+                stop_all(load)
+        drv_loop = statuses(diag, "servo_fts: driver loop")
+        assert drv_loop and all("rate_hz_achieved" in values(s) for s in drv_loop)
+        rates = [float(values(s)["rate_hz_achieved"]) for s in drv_loop]
+        all_diags = [s for arr in diag.messages() for s in arr.status]
+        verdict = judge(js.items(), applied.items(), all_diags)
+        print(f"{law} under {disturb}: {verdict}; driver loop {min(rates):.0f}-{max(rates):.0f} Hz")
+        return verdict
+
+
+@pytest.mark.parametrize("law", LAW_NAMES)
+def test_every_law_under_two_busy_cores(tmp_path, law):
+    run_loaded(tmp_path, law, "load")
+
+
+@pytest.mark.parametrize("law", LAW_NAMES)
+def test_every_law_with_the_controller_frozen_at_random(tmp_path, law):
+    run_loaded(tmp_path, law, "sigstop")
+
+
+def test_a_law_made_unstable_is_handed_to_the_fallback_and_the_speed_recovers(tmp_path):
+    with RosHarness(tmp_path) as h:
+        procs = [h.start("driver"),
+                 h.start("controller", {"controller_type": "pi", "setpoint_rpm": 1500.0, "gain_check": False,
+                                        "diagnostics_period_s": 0.1})]
+        js = h.client.subscribe("/joint_states", JointState, SIGNAL_QOS,
+                                transform=lambda m: m.velocity[0] * RPM_PER_RAD_S)
+        diag = h.client.subscribe("/diagnostics", DiagnosticArray)
+        h.client.wait_for(lambda: len(js) > 100 and abs(js.last() - 1500.0) < 30.0, 60, "set point", procs=procs)
+        # Make it unstable on purpose (gain_check is off): p1 = 0 runs away to full speed unsupervised.
+        res = h.client.set_parameters_atomically("/controller", {"adftsmc2.p1": 0.0, "controller_type": "adftsmc2"})
+        assert res.successful, res.reason
+        t_switch = time.monotonic()
+        h.client.wait_for(lambda: any("lost control" in s.message for s in statuses(diag, "servo_fts: controller")),
+                          10, "loss of control reported", procs=procs)
+        t_caught = next(t for t, arr in diag.items() for s in arr.status if "lost control" in s.message)
+        # The stated time runs from the onset: the speed leaving +-100 rpm of the set point.
+        t_onset = next(t for t, v in js.items() if t > t_switch and abs(v - 1500.0) > 100.0)
+        print(f"speed left the set point {t_onset - t_switch:.3f} s after the switch, caught "
+              f"{t_caught - t_onset:.3f} s later")
+        assert t_caught - t_onset < CATCH_S
+        err = next(s for arr in diag.messages() for s in arr.status if "lost control" in s.message)
+        assert level(err) == ERROR and values(err)["running_law"] == "pi"
+        time.sleep(2.0)
+        tail = [v for t, v in js.items() if t > time.monotonic() - 1.0]
+        assert tail and max(abs(v - 1500.0) for v in tail) < 30.0, (min(tail), max(tail))
+        assert max(v for t, v in js.items() if t > t_switch) < 2400.0  # never reached the runaway's 2755 rpm
+        for p in procs:
+            assert p.alive()
+
