@@ -6,9 +6,8 @@
   usage dump and no traceback;
 * messages are cut to a bounded length, whatever the user passed.
 
-Tools that may be started with ROS arguments (`ros2 run ... --ros-args ...`) strip those with
-`rclpy.utilities.remove_ros_args` first (see `strip_ros_args`); the ROS-free tools do not, so a
-stray `--ros-args` is refused there like any other unknown option.
+These tools take no ROS arguments, so a stray `--ros-args` is refused like any other unknown
+option (the nodes strip theirs with rclpy.utilities.remove_ros_args, servo_fts.nodes.runtime).
 """
 
 from __future__ import annotations
@@ -51,10 +50,3 @@ def parse_strict(parser: argparse.ArgumentParser, argv: list[str] | None) -> arg
         parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     return args
 
-
-def strip_ros_args(argv: list[str] | None) -> list[str]:
-    """argv (without the program name) minus a `--ros-args ... [--]` section, as rclpy removes it."""
-    from rclpy.utilities import remove_ros_args
-
-    argv = list(sys.argv[1:] if argv is None else argv)
-    return remove_ros_args(["prog", *argv])[1:]
