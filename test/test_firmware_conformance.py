@@ -98,6 +98,11 @@ def true_rpm(b) -> float:
     return b.plant.speed_rpm if b.kind == "emulator" else b.speed_rpm
 
 
+def bridge_flags(b) -> int:
+    """Read the bridge's own status word (not through the link)."""
+    return int(b.flags) if b.kind == "emulator" else int(b.bus["status"])
+
+
 def wait_for(cond, seconds=3.0, step=None):
     """Poll `cond()` (calling `step()` between polls) until true or `seconds` pass; its last value."""
     deadline = time.monotonic() + seconds
@@ -326,7 +331,7 @@ def test_estop_input_latches_across_hello_and_reconnects(bridge):
     be.close()
     # Pressed and released while no host is connected: the next session sees it.
     bridge.estop_button = True
-    time.sleep(0.02)
+    assert wait_for(lambda: bridge_flags(bridge) & S.ESTOP_INPUT)  # held until the bridge noticed
     bridge.estop_button = False
     be = connect(bridge.path)
     assert be.health()["estop_latched"] == 1 and bridge.u_pms == 0.0
