@@ -3,12 +3,20 @@
 driver:
   ros__parameters:
     backend: sim            # 'sim' (core plant model) or 'serial' (DAQ bridge, servo_fts.hw)
+    autostart: true         # configure + activate at start (default: true for sim, false for serial)
     rate_hz: 1000.0         # Hz, real-time loop rate and the backend step period
     lockstep: false         # true: one step per received voltage_command, publish /clock
     seed: 0                 # sim tacho noise seed
     lockstep_republish_s: 0.2   # s, lock-step: re-publish the last measurement while idle
-    command_timeout: 0.1        # s, real time: no voltage_command for longer -> 0 V and ERROR, (0, 10]
-    diagnostics_period_s: 1.0   # s
+    command_timeout: 0.25       # s, real time: no fresh voltage_command for longer -> 0 V and ERROR
+    sim_watchdog_s: 0.05        # s, real-time sim: the part of a loop stall beyond this runs at 0 V
+    diagnostics_period_s: 0.5   # s, also the window of the loop-rate statistics
+    timing:                 # loop-rate status (docs/ros.md, "Real time under load")
+      late_factor: 1.5          # a period longer than this x nominal is late
+      rate_tolerance: 0.1       # WARN below (1 - this) x rate_hz
+      late_fraction_warn: 0.05  # WARN above this fraction of late periods
+      min_rate_fraction: 0.5    # below this x rate_hz ...
+      overrun_s: 1.0            # ... for this long: cannot keep up -> 0 V, ERROR, leave active
     plant:                  # PMSParams (servo_fts/core/plant.py); defaults shown
       J_m: 1.4e-5
       K_t: 0.052
@@ -32,5 +40,6 @@ driver:
       actuator_bias: 0.0            # V
       sensor_gain: 1.0
       sensor_bias: 0.0              # rpm
-      sensor_stuck: .nan            # rpm; NaN = not stuck
+      sensor_stuck: .nan            # rpm; NaN = not stuck, else within +-1e4
+      at: 0.0                       # s on the joint_states stamp time base; 0 = next period
       component_model: magnet       # 'magnet' or 'literal'
