@@ -289,7 +289,7 @@ def _chunk_spans(data: bytes) -> list[tuple[int, int]]:
     from mcap.reader import make_reader
 
     s = make_reader(io.BytesIO(data)).get_summary()
-    return [(c.chunk_start_offset, c.chunk_start_offset + 9 + c.chunk_length) for c in s.chunk_indexes]
+    return [(c.chunk_start_offset, c.chunk_start_offset + c.chunk_length) for c in s.chunk_indexes]
 
 
 def _check_prefix_values(bag: Path) -> int:
@@ -325,6 +325,29 @@ def test_flipped_bits_are_detected_and_reindex_drops_only_the_bad_chunk(tmp_path
         assert 0 < total - r.message_count <= 4 * 400 and r.experiment == {"law": "adftsmc2", "test": True}
     assert n > 2000
     assert_same_as_rosbags(bad)
+
+
+def test_a_damaged_chunk_length_costs_only_that_chunk(tmp_path: Path) -> None:
+    """Even a flipped record length (the stream cannot go on after it) loses one chunk: a finished
+    file with an intact summary is reindexed chunk by chunk at the offsets its summary gives."""
+    import io
+
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    src = write_bag(tmp_path / "src", n=3000, chunk_size=32 * 1024)
+    data = (src / "src_0.mcap").read_bytes()
+    start, end = _chunk_spans(data)[3]
+    chunk = next(iter(StreamReader(io.BytesIO(data[start:end]), skip_magic=True, emit_chunks=True).records))
+    assert isinstance(chunk, Chunk)
+    in_chunk = sum(isinstance(r, Message) for r in breakup_chunk(chunk))
+    bad = tmp_path / "bad"
+    shutil.copytree(src, bad)
+    (bad / "src_0.mcap").write_bytes(_flip(data, start + 6))  # a high byte of the chunk's u64 length
+    rep = reindex(bad)
+    assert len(rep.bad_chunks) == 1 and f"byte {start}" in rep.bad_chunks[0] and rep.bytes_dropped == 0
+    assert rep.messages == 12000 - in_chunk and in_chunk > 0
+    assert _check_prefix_values(bad) > 2500
 
 
 def test_truncated_bag_with_a_bad_chunk_early_keeps_all_later_chunks(tmp_path: Path) -> None:
@@ -472,20 +495,30 @@ def test_user_values_are_never_replaced_by_defaults() -> None:
                         max_size=12), max_size=5))
 def test_random_options_never_traceback(argv: list[str]) -> None:
     """analyze and reindex (no ROS) on random option strings: exit 0/1/2 with a message, never a traceback."""
-    import contextlib
-    import io
+
+    import tempfile
 
     from servo_fts.bagfile import reindex as reindex_mod
     from servo_fts.experiments import analyze as analyze_mod
 
-    import tempfile
-
     out = Path(tempfile.mkdtemp(prefix="servo_fts_opts_")) / "x"
-    for main in (analyze_mod.main, reindex_mod.main):
+    here = os.getcwd()
+    os.chdir(out.parent)  # a random relative path must not reach anything real
+    try:
+        _run_mains(argv, out, (analyze_mod.main, reindex_mod.main), analyze_mod.main)
+    finally:
+        os.chdir(here)
+
+
+def _run_mains(argv: list[str], out: Path, mains: tuple, analyze_main: object) -> None:
+    import contextlib
+    import io
+
+    for main in mains:
         err = io.StringIO()
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
             try:
-                rc = main(["--no-figures", "-o", str(out), *argv] if main is analyze_mod.main else argv)
+                rc = main(["--no-figures", "-o", str(out), *argv] if main is analyze_main else argv)
             except SystemExit as exc:  # argparse's usage error
                 rc = exc.code
         assert rc in (0, 1, 2), (argv, rc, err.getvalue())

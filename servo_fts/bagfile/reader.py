@@ -259,7 +259,7 @@ class BagReader:
 
         mm, buf = self._mm, self._buf
         for ci in sorted(self._summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-            body, end = ci.chunk_start_offset + 9, ci.chunk_start_offset + 9 + ci.chunk_length
+            body, end = ci.chunk_start_offset + 9, ci.chunk_start_offset + ci.chunk_length  # length: whole record
             _, _, usize, crc = _CHUNK.unpack_from(mm, body)
             pos = body + _CHUNK.size + 4 + len(ci.compression)
             (rlen,) = struct.unpack_from("<Q", mm, pos)

@@ -1,10 +1,11 @@
 """`reindex`: make a bag readable again after its recorder was killed, or its file was damaged.
 
 A killed recorder leaves an .mcap without summary and footer (and no metadata.yaml); a damaged
-file fails its CRCs. The file is read with the mcap library's stream reader, record by record:
-every chunk whose CRC holds is kept, a chunk whose CRC fails is skipped (reading goes on after
-it), and reading stops at a record that cannot be read at all (the cut-off end of a killed
-recording, or a damaged record header). Schemas, channels, messages and the metadata records
+file fails its CRCs. A finished file whose summary is intact is read chunk by chunk at the offsets
+its summary gives; otherwise the file is read with the mcap library's stream reader, record by
+record, and reading stops at a record that cannot be read at all (the cut-off end of a killed
+recording, or a damaged record header). Either way every chunk whose CRC holds is kept and a chunk
+whose CRC fails is skipped. Schemas, channels, messages and the metadata records
 (the experiment configuration) that survive go into a fresh, finished MCAP file, and
 metadata.yaml is regenerated. The report says what was dropped. The original file is kept beside
 it as `<file>.truncated` (or `.damaged`); `--no-backup` drops it, but only when nothing was lost.
@@ -163,6 +164,54 @@ def _salvage(data: bytes) -> _Salvage:
     return out
 
 
+def _salvage_indexed(data: bytes) -> _Salvage | None:
+    """A finished file whose summary is intact: each chunk and metadata record is read on its own at
+    the offset the summary gives, so a damaged record (even its length) costs only itself."""
+    import zlib
+
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+    from mcap.records import Chunk, Metadata
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    foot = len(data) - 8 - 29
+    if foot < 8 or data[-8:] != MAGIC or data[foot] != 0x02:
+        return None
+    summary_start, _, summary_crc = struct.unpack_from("<QQI", data, foot + 9)
+    if not 8 <= summary_start <= foot or (summary_crc and zlib.crc32(data[summary_start:-12]) != summary_crc):
+        return None
+    try:
+        summary = make_reader(io.BytesIO(data)).get_summary()
+    except (McapError, ValueError, struct.error, EOFError, UnicodeDecodeError):
+        return None
+    if summary is None:
+        return None
+
+    def record(offset: int, length: int) -> Any:
+        return next(iter(StreamReader(io.BytesIO(data[offset:offset + length]), skip_magic=True,
+                                      emit_chunks=True).records))
+
+    out = _Salvage(dict(summary.schemas), dict(summary.channels), good_end=len(data))
+    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        try:
+            rec = record(ci.chunk_start_offset, ci.chunk_length)
+            if not isinstance(rec, Chunk):
+                raise ValueError("no chunk record at this offset")
+            for r in breakup_chunk(rec, validate_crc=True):
+                out.take(r)
+            out.chunks += 1
+        except (McapError, ValueError, struct.error, EOFError, UnicodeDecodeError, StopIteration) as exc:
+            out.bad_chunks.append(f"byte {ci.chunk_start_offset}: {exc.__class__.__name__}: {exc}"[:200])
+    for mi in summary.metadata_indexes:
+        try:
+            rec = record(mi.offset, mi.length)
+        except (McapError, ValueError, struct.error, EOFError, UnicodeDecodeError, StopIteration):
+            continue  # a damaged metadata record; the experiment's copy in metadata.yaml may remain
+        if isinstance(rec, Metadata):
+            out.metadata.append(rec)
+    return out
+
+
 def _rebuild(bag_dir: Path, target: Path, s: _Salvage) -> tuple[int, int]:
     """Write what was salvaged to `target`; (messages written, messages without a channel)."""
     experiment = None
@@ -213,7 +262,7 @@ def reindex(path: str | Path, backup: bool = True) -> ReindexReport:
     intact = _metadata_of_intact(bag_dir, mcap_path)
     if intact is not None:
         return intact
-    salvaged = _salvage(data)
+    salvaged = _salvage_indexed(data) or _salvage(data)
     truncated = salvaged.good_end < len(data)
     backup_path = mcap_path.with_name(mcap_path.name + (".truncated" if truncated else ".damaged"))
     if backup_path.exists():

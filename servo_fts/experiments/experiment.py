@@ -33,7 +33,14 @@ from typing import Any
 
 from servo_fts.bagfile.errors import BagError
 from servo_fts.core.scenario import Scenario
-from servo_fts.experiments.spec import ExperimentSpec, controller_params, driver_params, fault_params, spec_to_dict
+from servo_fts.experiments.spec import (
+    ExperimentSpec,
+    controller_params,
+    driver_params,
+    fault_params,
+    same_value,
+    spec_to_dict,
+)
 from servo_fts.rostools import topics as tps
 
 READY_TIMEOUT = 20.0
@@ -242,7 +249,7 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
                                               "stamp_ns": rec.last_stamp_ns})
                 else:
                     state = fault_params(sc.faults.state_at(t_ev))
-                    changed = {n: v for n, v in state.items() if not _same(v, last[n])}
+                    changed = {n: v for n, v in state.items() if not same_value(v, last[n])}
                     before = rec.last_stamp_ns
                     at = t0_ns * 1e-9 + t_ev
                     # A time already reached would be refused as past: then "at the next period".
@@ -287,10 +294,6 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
         ex.shutdown()
         node.destroy_node()
         shutdown_ros()
-
-
-def _same(a: Any, b: Any) -> bool:
-    return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
 
 
 def run_launched(spec: ExperimentSpec, out: str | Path, attempts: int = 3, **kw: Any) -> RunResult:

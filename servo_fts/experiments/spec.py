@@ -101,9 +101,10 @@ def driver_params(sc: Scenario, lockstep: bool) -> dict[str, Any]:
     # Only the faults that differ from the driver's defaults (a healthy rig): NaN "not stuck" and
     # the like are the driver's own defaults, not values to pass through a params file.
     healthy = fault_params(FaultState())
-    out.update({k: v for k, v in fault_params(sc.faults.initial).items() if not _same(v, healthy[k])})
+    out.update({k: v for k, v in fault_params(sc.faults.initial).items() if not same_value(v, healthy[k])})
     return out
 
 
-def _same(a: Any, b: Any) -> bool:
+def same_value(a: Any, b: Any) -> bool:
+    """Equal, NaN included (fault.sensor_stuck = NaN means not stuck)."""
     return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
