@@ -212,3 +212,13 @@ def test_driver_refuses_fault_times_it_cannot_honour(ctx):
     res = node.set_parameters([Parameter("fault.sensor_stuck", value=1e10)])[0]
     assert not res.successful and "fault.sensor_stuck" in res.reason
     node.destroy_node()
+
+
+def test_an_integer_override_for_a_double_parameter_is_taken_as_the_double(ctx):
+    # `-p adftsmc2.kp:=30` or `kp: 30` in a params file arrive as INTEGER; rclpy would refuse the
+    # declaration. servo_fts.nodes.params._coerce_override converts them (through rclpy's
+    # _parameter_overrides, not public API): this pins that behaviour.
+    node = controller(ctx, **{"adftsmc2.kp": 30, "setpoint_rpm": 900})
+    assert node.get_parameter("adftsmc2.kp").value == 30.0
+    assert node.get_parameter("setpoint_rpm").type_ == Parameter.Type.DOUBLE
+    node.destroy_node()
