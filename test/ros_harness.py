@@ -19,7 +19,7 @@ Pieces, usable on their own:
   concurrent test runs on one machine never share a domain.
 * `ros_env(domain)`: the environment for child processes (domain, LOCALHOST discovery,
   unbuffered output, PYTHONPATH to this checkout for `installed=False`).
-* `NodeProcess` (servo_fts.experiments.launch): one child in its own process group with its output
+* `NodeProcess` (servo_fts.processes): one child in its own process group with its output
   in a log file, killed by the kernel if the test process dies; `stop()` escalates SIGINT ->
   SIGTERM -> SIGKILL on the whole group.
 * `RosClient`: an rclpy node in the test process with its own Context and executor thread:
@@ -102,7 +102,7 @@ def param_args(params: dict[str, Any] | None) -> list[str]:
 
 
 # -- processes: the package's launcher (children in their own group, dying with the test process) ----
-from servo_fts.experiments.launch import NodeProcess  # noqa: E402  (re-exported for the tests)
+from servo_fts.processes import NodeProcess  # noqa: E402  (re-exported for the tests)
 
 
 # -- the test-side ROS client -----------------------------------------------------------------

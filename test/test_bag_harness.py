@@ -14,7 +14,7 @@ import pytest
 from ros_harness import RosHarness
 from std_msgs.msg import Float64
 
-from servo_fts.experiments.launch import NodeProcess, package_env
+from servo_fts.processes import NodeProcess, package_env
 
 
 def test_a_failing_callback_fails_wait_for_with_its_error(tmp_path: Path) -> None:
@@ -52,7 +52,7 @@ def test_children_die_with_their_launcher(tmp_path: Path) -> None:
     pidfile = tmp_path / "child.pid"
     code = ("import sys, time\n"
             "from pathlib import Path\n"
-            "from servo_fts.experiments.launch import NodeProcess\n"
+            "from servo_fts.processes import NodeProcess\n"
             "p = NodeProcess([sys.executable, '-c', 'import time; time.sleep(600)'], None,\n"
             "                Path(sys.argv[1]) / 'c.log')\n"
             "Path(sys.argv[1], 'child.pid').write_text(str(p.pid))\n"
