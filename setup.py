@@ -30,6 +30,7 @@ setup(
             "identify = servo_fts.cli.identify:main",
             "tune = servo_fts.cli.tune:main",
             "robustness = servo_fts.cli.robustness:main",
+            "detection_stats = servo_fts.cli.detection_stats:main",
             # ROS 2 nodes
             "driver = servo_fts.nodes.driver:main",
             "controller = servo_fts.nodes.controller:main",
