@@ -71,6 +71,7 @@ def run_law(law: str, seconds: float, env: dict[str, str], log_dir: Path) -> dic
     lock = threading.Lock()
     speeds: list[tuple[float, float]] = []
     loops: list[tuple[float, dict[str, str]]] = []
+    ages: list[tuple[float, float]] = []  # controller: largest sample age of each window (ms)
     errors: list[tuple[float, str]] = []
 
     def on_js(m):
@@ -82,6 +83,10 @@ def run_law(law: str, seconds: float, env: dict[str, str], log_dir: Path) -> dic
             for s in m.status:
                 if s.name == "servo_fts: driver loop":
                     loops.append((time.monotonic(), {kv.key: kv.value for kv in s.values}))
+                if s.name == "servo_fts: controller":
+                    v = {kv.key: kv.value for kv in s.values}
+                    if v.get("age_ms_max", "nan") != "nan":
+                        ages.append((time.monotonic(), float(v["age_ms_max"])))
                 if level_of(s) == ERROR:
                     errors.append((time.monotonic(), s.message))
 
@@ -115,16 +120,19 @@ def run_law(law: str, seconds: float, env: dict[str, str], log_dir: Path) -> dic
                     w = [v for t, v in speeds if t > t0]
                     ls = [d for t, d in loops if t > t0]
                     errs = [m for t, m in errors if t > t0]
+                    age_max = max((a for t, a in ages if t > t0), default=float("nan"))
                 periods = sum(int(d["periods"]) for d in ls[-1:]) - sum(int(d["periods"]) for d in ls[:1])
                 late = sum(int(d["late_periods"]) for d in ls[-1:]) - sum(int(d["late_periods"]) for d in ls[:1])
                 missed = sum(int(d["missed_periods"]) for d in ls[-1:]) - sum(int(d["missed_periods"]) for d in ls[:1])
                 rates = [float(d["rate_hz_achieved"]) for d in ls]
+                stall = max((float(d["max_period_ms_window"]) for d in ls), default=float("nan"))
                 dev = max((abs(v - 1200.0) for v in w), default=float("nan"))
                 outcome = ("reversal" if w and min(w) < -50 else
                            f"stopped: {errs[0][:60]}" if errs else "held")
                 result[phase] = {"rate_min": min(rates, default=float("nan")),
                                  "rate_mean": sum(rates) / len(rates) if rates else float("nan"),
                                  "late_pct": 100.0 * late / max(1, periods), "missed": missed, "dev": dev,
+                                 "stall_ms": stall, "age_ms": age_max,
                                  "outcome": outcome}
     finally:
         ex.shutdown(timeout_sec=2.0)
@@ -153,13 +161,15 @@ def main() -> None:
             p.kill()
     print(f"bare rclpy 1 kHz timer: idle {b_idle[0]:.0f} Hz, {b_idle[1]:.2f} % late; "
           f"two busy cores {b_load[0]:.0f} Hz, {b_load[1]:.2f} % late\n")
-    print("| law | phase | rate min / mean [Hz] | late periods | missed | max \\|y - r\\| [rpm] | outcome |")
-    print("|---|---|---|---|---|---|---|")
+    print("| law | phase | rate min / mean [Hz] | late periods | missed | longest period [ms] | oldest sample "
+          "[ms] | max \\|y - r\\| [rpm] | outcome |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for law in args.laws.split(","):
         res = run_law(law, args.seconds, env, log_dir)
         for phase, r in res.items():
             print(f"| {law} | {phase} | {r['rate_min']:.0f} / {r['rate_mean']:.0f} | {r['late_pct']:.2f} % | "
-                  f"{r['missed']} | {r['dev']:.0f} | {r['outcome']} |", flush=True)
+                  f"{r['missed']} | {r['stall_ms']:.1f} | {r['age_ms']:.1f} | {r['dev']:.0f} | {r['outcome']} |",
+                  flush=True)
 
 
 if __name__ == "__main__":

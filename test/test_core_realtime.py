@@ -151,3 +151,35 @@ def test_gains_that_would_hurt_are_refused(law, change, words):
     gains = load_gain_set("thesis")[law] if change is None else replace(RETUNED[law], **change)
     reason = check_gains(law, gains, PMSParams(), 1000.0, 2.5)
     assert words in reason and "\n" not in reason
+
+
+def test_loop_timing_counts_late_and_missed_periods_and_grades_the_rate():
+    from servo_fts.core.timing import ERROR, OK, WARN, AgeStats, LoopTiming, TimingParams
+
+    lt = LoopTiming(TimingParams(rate_hz=1000.0, overrun_s=0.5))
+    t = 0.0
+    for _ in range(1000):
+        lt.tick(t)
+        t += 1e-3
+    lt.tick(t + 0.0045)  # one period of 5.5 ms: late, 4 periods missed
+    t += 0.0045
+    w = lt.window(t)
+    assert w.late == 1 and w.missed == 4 and w.rate_hz == pytest.approx(1000.0, rel=0.01)
+    assert lt.health(t)[0] == OK
+    for _ in range(700):  # 700 Hz: WARN
+        t += 1 / 700
+        lt.tick(t)
+    lt.window(t)
+    assert lt.health(t)[0] == WARN
+    for _ in range(3):  # 200 Hz for 1.5 s: cannot keep up
+        for _ in range(100):
+            t += 5e-3
+            lt.tick(t)
+        lt.window(t)
+    level, message = lt.health(t)
+    assert level == ERROR and "cannot keep up" in message
+    ages = AgeStats(limit_s=0.05)
+    for a in (0.001, 0.002, 0.003, 0.2):
+        ages.add(a)
+    s = ages.window()
+    assert s["age_ms_max"] == pytest.approx(200.0) and s["age_over_limit"] == 1
