@@ -176,6 +176,7 @@ class BridgeEmulator:
         with contextlib.suppress(OSError):
             if os.path.islink(link) and os.readlink(link) == self._linked_to:
                 os.unlink(link)
+        self._linked_to = None  # whatever is at the path now is not ours
 
     def _close_pty(self) -> None:
         self._remove_link()
