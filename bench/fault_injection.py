@@ -960,7 +960,26 @@ def write_doc(path: Path, results: list[Result], started: str, load: tuple[float
     ]
     for g, rs in by_group.items():
         parts += [f"- {g}: {summary(rs)}"]
-    parts += ["", table(results), "",
+    parts += ["", table(results), "", "## How the cases are made and judged", "",
+              "- Samples: the rogue messages come from a publisher of the script's own (as `ros2 topic pub` "
+              "would), created for the injection and destroyed after it; a controller that counts publishers "
+              "therefore also sees a second source while it exists. The speed judged is the driver's own samples "
+              "(the injected ones carry header.frame_id `fault_injection`); the voltage is the driver's applied "
+              "voltage (joint_states effort[0]). \"Pushed away\" counts samples where the speed was outside the "
+              "band and the applied voltage had the sign that drives it further out.",
+              "- The live cases run in real time on a machine shared with other sessions: a loop made late by the "
+              "load shows up in the measured column (driver/controller \"loop late\" statuses) and can decide a "
+              "case; the load average at the start is given above.",
+              "- Second driver: only a status whose message names the extra source counts as detection (a loop "
+              "made late by the load does not).",
+              "- SIGKILL: the processes are checked directly (psutil, descendants of the killed launcher); the ROS "
+              "graph is checked too, but Fast DDS keeps a SIGKILLed participant until its lease (20 s) runs out.",
+              "- Bags: the intact bag is one `experiment --launch` run (6 s, lock-step); bits are flipped at "
+              "seeded random offsets inside the chunk region; the messages a correct reindex must keep are "
+              "counted per chunk from the intact file, and the recovered bag is counted by the mcap library "
+              "with CRC checks, independently of servo_fts's own reader.",
+              "- User errors: \"one line\" means exactly one non-empty line on stderr, exit code 2, no "
+              "traceback, within the time limit given.", "",
               "Reproduce: `source scripts/activate.sh && python bench/fault_injection.py` (root is needed for the",
               "tmpfs of the full-disk case; without it that case is skipped with the reason). Groups can be run",
               "alone with `--only <group>`.", ""]
