@@ -222,3 +222,9 @@ def test_an_integer_override_for_a_double_parameter_is_taken_as_the_double(ctx):
     assert node.get_parameter("adftsmc2.kp").value == 30.0
     assert node.get_parameter("setpoint_rpm").type_ == Parameter.Type.DOUBLE
     node.destroy_node()
+
+
+def test_docs_parameters_md_is_current():
+    from servo_fts.nodes.paramdoc import DEFAULT_OUT, generate
+
+    assert DEFAULT_OUT.read_text() == generate(), "run: python -m servo_fts.nodes.paramdoc"
