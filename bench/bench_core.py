@@ -16,7 +16,8 @@ Measures, in one process on this machine:
    same noise sequence. Its speed trace is checked against ours (it must agree to rounding),
    so the ratio compares the same computation.
 
-Goals: one run <= 50 ms, the campaign <= 5 s, >= 20x faster than python-control.
+Goals: one run <= 50 ms, the campaign <= 5 s, >= 20x faster than python-control (the median of
+the interleaved pairs' ratios; the worst pair is shown beside it, not judged).
 """
 
 from __future__ import annotations
@@ -162,12 +163,11 @@ def main() -> None:
     dev = float(np.max(np.abs(resp.outputs[0] - ours.speed)))
     # Interleaved, so that load from other processes hits both sides alike: per pair, the
     # python-control run against the median of 5 of ours taken right before it.
-    ratios, t_cts, t_ours_all = [], [], []
+    ratios, t_cts = [], []
     for _ in range(args.control_repeat):
         t_ours = _times(lambda: simulate(sc_pi), 5)
         t_c = _median_time(lambda: run_control(loop, T, U), 1)
         t_cts.append(t_c)
-        t_ours_all += t_ours
         ratios.append(t_c / statistics.median(t_ours))
     t_ct = t_cts
 
@@ -185,13 +185,14 @@ def main() -> None:
     print("| --- | --- | --- | --- | --- |")
     for name, t, goal in rows:
         print(f"| {name} | {statistics.median(t) * 1e3:.1f} ms | {min(t) * 1e3:.1f} ms | {len(t)} | {goal} |")
+    # The goal is judged on the median of the pairs, and only on it: taking the better of two
+    # statistics (this one or a min/min ratio) would let a lucky sample meet the goal.
     ratio = statistics.median(ratios)
-    ratio_min = min(t_cts) / min(t_ours_all)
-    print(f"| python-control / simulate (PI), interleaved pairs | {ratio:.0f}x | {ratio_min:.0f}x (min/min) "
-          f"| {len(ratios)} | >= 20x |")
+    print(f"| python-control / simulate (PI), median of interleaved pairs | {ratio:.0f}x | "
+          f"{min(ratios):.0f}x (worst pair) | {len(ratios)} | >= 20x |")
     print(f"python-control vs simulate, max |speed difference| over the run: {dev:.2e} rpm")
     ok = (statistics.median(t_pi) <= 0.05 and statistics.median(t_a2) <= 0.05 and statistics.median(t_camp) <= 5.0
-          and max(ratio, ratio_min) >= 20.0 and dev < 1e-6)
+          and ratio >= 20.0 and dev < 1e-6)
     print("all goals met" if ok else "GOAL MISSED")
 
 

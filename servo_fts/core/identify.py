@@ -41,6 +41,18 @@ REPORTED_STEADY_STATE: tuple[tuple[float, float, float], ...] = (
 )
 REPORTED_SMC_SIGN_BAND_1200 = (0.8, 1.4)  # V, §5.1.1
 REPORTED_MAX_VOLTAGE_ETA1_1800 = 2.2  # V, §5.2.6
+# The reported rows (law, set point rpm, eta) whose control band fed the identification, and the
+# parameter it fixed: comparing our band with the thesis's there agrees by construction, so the
+# campaign's comparison marks those rows "fitted" and does not count them as agreement.
+IDENTIFICATION_INPUTS: tuple[tuple[str, float, float, str], ...] = (
+    ("smc_sat", 1200.0, 0.0, "d_k"),
+    ("smc_sat", 1800.0, 0.0, "d_k"),
+    ("sta", 1200.0, 0.0, "d_k"),
+    ("sta", 1800.0, 0.0, "d_k"),
+    ("pid_sosmc", 1200.0, 0.0, "d_k"),
+    ("smc_sign", 1200.0, 0.0, "J_t"),
+    ("smc_sign", 1800.0, 1.0, "d_magnet"),
+)
 
 
 @dataclass(frozen=True)
