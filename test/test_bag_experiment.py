@@ -273,3 +273,26 @@ def test_sigkill_of_the_launcher_leaves_no_node_running(tmp_path: Path) -> None:
         if exp.poll() is None:
             exp.kill()
         lease.release()
+
+
+def test_a_run_incomplete_after_every_attempt_fails_and_is_set_aside(tmp_path: Path, monkeypatch) -> None:
+    """The campaign's retry: three attempts that all miss samples end in an error, and the bag is kept
+    as <run>.incomplete, never under the run's name (so it is never analysed as a good run)."""
+    from types import SimpleNamespace
+
+    from servo_fts.experiments import experiment as ex
+    from servo_fts.experiments.spec import spec_from_dict
+
+    calls = []
+
+    def short_run(spec, out, **kw):  # what a run that lost its start to discovery leaves
+        calls.append(kw["overwrite"])
+        Path(out).mkdir(exist_ok=True)
+        (Path(out) / "metadata.yaml").write_text("")
+        return ex.RunResult(Path(out), {}, SimpleNamespace(received={"/joint_states": 990, "/controller_signals": 990}))
+
+    monkeypatch.setattr(ex, "run_experiment", short_run)
+    spec = spec_from_dict({"law": "pi", "duration": 1.0})
+    with pytest.raises(BagError, match=r"every one of 3 attempts missed samples.*run\.incomplete"):
+        ex.run_launched(spec, tmp_path / "run")
+    assert calls == [False, True, True] and not (tmp_path / "run").exists() and (tmp_path / "run.incomplete").is_dir()

@@ -206,6 +206,9 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
                 t0_ns = rec.last_stamp_ns
             events["t0_ns"] = t0_ns
         else:
+            for remote in ("/controller", "/driver"):  # nodes just started may take a while on a busy machine
+                if not pc.available(remote, READY_TIMEOUT):
+                    raise BagError(f"node {remote} is not running (no parameter services after {READY_TIMEOUT} s)")
             found = pc.get_all("/driver") or {}
             restore = {k: found[k] for k in fault_params(sc.faults.initial) if k in found}
             pc.set("/controller", controller_params(sc, with_setpoint=False))
@@ -215,7 +218,12 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
             rec.start()
             if not wait_until(lambda: rec.js_count > 10, READY_TIMEOUT):
                 raise BagError(f"joint_states is not flowing (no driver running?) after {READY_TIMEOUT} s")
-            rec.wait_matched(["/controller_signals"], 2.0)
+            # The controller's writers must be delivering to the recorder before t0 (reader-side
+            # matching is not enough): its outputs to the idle loop arriving show that.
+            flowing = [t for t in ("/controller_signals", "/voltage_command") if t in topic_list]
+            if not wait_until(lambda: all(rec.received(t) > 10 for t in flowing), READY_TIMEOUT):
+                raise BagError(f"no {' or '.join(flowing)} from the controller after {READY_TIMEOUT} s "
+                               f"(is it running and active?)")
             setpoint_pub.publish(Float64(data=float(sc.reference.value_at(0.0))))
             t0_ns = rec.last_stamp_ns
             events["t0_ns"] = t0_ns

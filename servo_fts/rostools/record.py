@@ -114,6 +114,7 @@ class Recorder:
         self.types: dict[str, str] = {}  # topic -> the type its publishers offer (recorded as such)
         self.offered: dict[str, list[dict[str, Any]]] = {}
         self.subscribed_at = 0.0  # monotonic time the last subscription was created
+        self._received = [0] * len(self.topics)  # per topic, updated by the take thread
 
     # -- setup -----------------------------------------------------------------------------
     def _subscribe(self, t: str) -> Any:
@@ -142,6 +143,10 @@ class Recorder:
         self._take_thread = threading.Thread(target=self._take_loop, name="bag-take", daemon=True)
         self._write_thread.start()
         self._take_thread.start()
+
+    def received(self, topic: str) -> int:
+        """Messages taken on `topic` so far (a writer that delivers has matched the recorder)."""
+        return self._received[self.topics.index(topic)] if topic in self.topics else 0
 
     @property
     def failed(self) -> BaseException | None:
@@ -182,7 +187,7 @@ class Recorder:
         handles, types, slot, ws = entities()
         next_poll = time.monotonic() + 0.1
         seen = [False] * len(self.topics)
-        received = [0] * len(self.topics)
+        received = self._received
         put = self._q.put
         js = self.topics.index("/joint_states") if "/joint_states" in self.topics else -1
         diag = self.topics.index("/diagnostics") if "/diagnostics" in self.topics else -1
