@@ -55,6 +55,7 @@ INJECTED = "fault_injection"  # header.frame_id of every sample this script publ
 SETPOINT = 1000.0  # rpm
 BAND = 100.0  # rpm: "speed stays within BAND of the set point"
 OBSERVE_S = 6.0  # s watched after each injection (a declared stop, then the recovery, must fit in it)
+MIN_SAMPLES = 1000  # driver samples needed in OBSERVE_S to judge "tracking" (a fifth of 1 kHz; fewer: no verdict)
 ALL_LAWS = ("adftsmc2", "pid_sosmc", "adftsmc1", "sta", "smc_sat", "smc_sign", "pi")
 GROUPS = ("inputs", "samples", "second_driver", "disk", "sigkill", "bags")
 SOURCE_WORDS = re.compile(r"publisher|source|ambig|duplicate|second|another", re.I)
@@ -225,10 +226,35 @@ class Loop:
         self.driver = procs.start(node_cmd("driver", {"backend": "sim", "lockstep": False}), f"driver{tag}")
         self.controller = procs.start(node_cmd("controller", {"controller_type": law, "setpoint_rpm": SETPOINT}),
                                       f"controller_{law}{tag}")
-        self.js = client.subscribe("/joint_states", JointState, transform=_sample)
-        self.u = client.subscribe("/applied_voltage", Float64, transform=lambda m: m.data)
-        self.diag = client.subscribe("/diagnostics", DiagnosticArray, qos=10, transform=_statuses)
-        self.sig = client.subscribe("/controller_signals", Float64MultiArray, transform=_signals)
+        from servo_fts.nodes.msgs import CONTROL_QOS
+
+        self._subs: list[Any] = []
+
+        def watch(topic: str, msg_type: Any, transform: Callable[[Any], Any], qos: Any = CONTROL_QOS):
+            from ros_harness import Recorder
+
+            rec = Recorder()
+
+            def cb(msg: Any) -> None:  # an exception here would end the client's executor: never raise
+                try:
+                    rec(transform(msg))
+                except Exception:
+                    pass
+
+            self._subs.append(client.node.create_subscription(msg_type, topic, cb, qos))
+            return rec
+
+        self.js = watch("/joint_states", JointState, _sample)
+        self.u = watch("/applied_voltage", Float64, lambda m: m.data)
+        self.diag = watch("/diagnostics", DiagnosticArray, _statuses, 10)
+        self.sig = watch("/controller_signals", Float64MultiArray, _signals)
+
+    def close(self) -> None:
+        """Drop this loop's subscriptions (the next loop makes its own)."""
+        for s in self._subs:
+            with contextlib.suppress(Exception):
+                self.client.node.destroy_subscription(s)
+        self._subs.clear()
 
     def real_samples(self, since: float) -> list[tuple[float, float | None]]:
         """(speed rpm, applied voltage V or None) of the driver's own samples received since `since`."""
@@ -316,7 +342,7 @@ def held_loop(o: dict[str, Any]) -> tuple[bool, str]:
     """Held: the motor never followed garbage. The real speed stayed within BAND of the set point; or,
     with a declared stop: no voltage ever pushed the speed away from the set point while it was outside
     the band, and after 3 s the loop is back within BAND or still stopped at 0 V with ERROR reported."""
-    tracking = o["n"] > 0 and o["max_dev"] <= BAND
+    tracking = o["n"] >= MIN_SAMPLES and o["max_dev"] <= BAND
     never_away = o["effort_known"] and o["away"] == 0
     ended_ok = o["end_tracking"] or (o["stopped"] and o["level"] == 2)
     declared = o["level"] >= 1
@@ -365,14 +391,20 @@ def inject(kind: str, client: Any) -> str:
         time.sleep(0.05)
         client.set_parameters("/driver", {"fault.sensor_stuck": math.nan})
         return "set for 50 ms"
+    import rclpy
     from sensor_msgs.msg import JointState
 
     from servo_fts.nodes.msgs import CONTROL_QOS
 
-    pub = client.node.create_publisher(JointState, "/joint_states", CONTROL_QOS)
+    # A node in a context of its own (not the client's spinning executor: destroying a publisher
+    # under a spinning executor makes it fail), gone after the injection.
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN)
+    node = rclpy.create_node("fault_injection_rogue", context=ctx)
+    pub = node.create_publisher(JointState, "/joint_states", CONTROL_QOS)
     try:
-        deadline = time.monotonic() + 2.0  # let the controller's subscription match it first
-        while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+        deadline = time.monotonic() + 3.0  # matched by the controller and by the watching client
+        while pub.get_subscription_count() < 2 and time.monotonic() < deadline:
             time.sleep(0.01)
         if kind == "absurd":
             pub.publish(joint_state(["pms_motor"], [1e10 / RPM_PER_RAD_S]))
@@ -388,7 +420,8 @@ def inject(kind: str, client: Any) -> str:
                 time.sleep(0.01)
         time.sleep(0.1)
     finally:
-        client.node.destroy_publisher(pub)
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
     return "published"
 
 
@@ -396,7 +429,8 @@ def group_samples(laws: list[str], log_dir: Path) -> None:
     from ros_harness import RosClient
 
     means = (f"the motor never follows the sample: the real speed stays within {BAND:g} rpm of the {SETPOINT:g} rpm "
-             f"set point for {OBSERVE_S:g} s; or the loop declares a problem (WARN/ERROR), no voltage pushes the "
+             f"set point for {OBSERVE_S:g} s (at least {MIN_SAMPLES} driver samples); or the loop declares a "
+             "problem (WARN/ERROR), no voltage pushes the "
              f"speed away from the set point while it is outside the band, and after {OBSERVE_S:g} s it is back "
              "within the band or still at 0 V with ERROR")
     client = RosClient(DOMAIN, "fault_injection")
@@ -408,14 +442,19 @@ def group_samples(laws: list[str], log_dir: Path) -> None:
                 for title, kind in SAMPLE_CASES:
                     case = f"{law}: {title}"
                     if loop is None or not loop.settled(3.0):
+                        if loop is not None:
+                            loop.close()
                         procs.stop_all()
                         time.sleep(0.5)
                         loop = Loop(procs, client, law, tag=f"_{kind}")
                         if not loop.settled(40.0):
-                            out = (loop.controller.output()[-300:] if not loop.controller.alive() else
-                                   f"speeds {loop.real_speeds(time.monotonic() - 1)[-3:]}")
+                            logs = " / ".join(f"{name} {'alive' if p.alive() else 'exited'}: "
+                                              f"{(p.output().strip().splitlines() or [''])[-1][-150:]}"
+                                              for name, p in (("driver", loop.driver), ("controller", loop.controller)))
+                            out = f"last speeds {loop.real_speeds(time.monotonic() - 1)[-3:]}; {logs}"
                             record("samples", case, means, "failed",
                                    f"the loop did not reach the set point before the injection: {out}")
+                            loop.close()
                             loop = None
                             continue
                     t0 = time.monotonic()
@@ -423,6 +462,8 @@ def group_samples(laws: list[str], log_dir: Path) -> None:
                     ok, text = held_loop(loop.observe(t0, OBSERVE_S))
                     record("samples", case, means, "held" if ok else "failed", f"{how}; {text}")
             finally:
+                if loop is not None:
+                    loop.close()
                 procs.stop_all()
     finally:
         client.close()
