@@ -7,6 +7,7 @@ The reader question (issue 15): the hand-kept columnar reader and CDR gather sta
 at least 2x faster than reading through rosbags on a long recording (>= 10 min at 1 kHz, all
 topics). `--long S` writes such a bag without DDS (every topic at 1 kHz with the nodes' message
 layouts, serialized by rclpy, through BagWriter as the recorder writes it) and times, best of 3:
+CPU seconds of the process (a shared machine's wall time measures the neighbours too):
 (a) what `analyze` needs (controller_signals, joint_states, fault_events to numpy arrays) through
 our reader vs through rosbags (AnyReader + its deserializer); (b) every numeric topic decoded,
 ours vs rosbags.
@@ -89,12 +90,12 @@ def bench_record(out: Path, duration: float, rate: float) -> dict:
     }
 
 
-def _best(fn, n: int = 3) -> float:
+def _best(fn, n: int = 3, clock=time.perf_counter) -> float:
     best = float("inf")
     for _ in range(n):
-        t = time.perf_counter()
+        t = clock()
         fn()
-        best = min(best, time.perf_counter() - t)
+        best = min(best, clock() - t)
     return best
 
 
@@ -143,10 +144,26 @@ def bench_read(bag: Path) -> dict:
     }
 
 
+def _template(msg: object, sentinels: list[float]) -> tuple[bytearray, list[int]]:
+    """rclpy's serialization of `msg` and where each sentinel float64 sits in it (to patch values in)."""
+    import struct
+
+    from rclpy.serialization import serialize_message
+
+    data = bytearray(serialize_message(msg))
+    offsets = [data.find(struct.pack("<d", v)) for v in sentinels]
+    assert all(o >= 0 for o in offsets), offsets
+    return data, offsets
+
+
 def write_long_bag(path: Path, seconds: float, rate: float = 1000.0) -> int:
-    """A bag of every topic at `rate` for `seconds`, as the recorder writes it; returns messages."""
+    """A bag of every topic at `rate` for `seconds`, as the recorder writes it; returns messages.
+
+    Each message is rclpy's serialization of the nodes' message, with its values patched in place
+    (the same bytes serialize_message gives, at a fraction of the cost)."""
     import math
     import shutil
+    import struct
 
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from rclpy.serialization import serialize_message
@@ -163,11 +180,19 @@ def write_long_bag(path: Path, seconds: float, rate: float = 1000.0) -> int:
     w = BagWriter(path, experiment={"recorded_by": "bench_bag --long"})
     ch = {t: w.add_topic(t, ty, [default_offered_qos(t)]) for t, ty in TOPICS.items() if t != "/parameter_events"}
     fe = DiagnosticArray(status=[DiagnosticStatus(name=FAULT_STATUS, values=[KeyValue(key="eta", value="0")])])
-    w.write(ch["/fault_events"], 1, serialize_message(fe))
-    js, cmd, f, clk = JointState(name=["pms_motor"]), JointState(name=["pms_motor"]), Float64(), Clock()
-    sig = Float64MultiArray()
-    sig.layout.dim = [MultiArrayDimension(label=",".join(SIGNAL_NAMES), size=len(SIGNAL_NAMES),
-                                          stride=len(SIGNAL_NAMES))]
+    fe_bytes = serialize_message(fe)
+    w.write(ch["/fault_events"], 1, fe_bytes)
+    js_t, js_o = _template(JointState(name=["pms_motor"], position=[1e301], velocity=[2e301], effort=[3e301]),
+                           [1e301, 2e301, 3e301])
+    cmd_t, cmd_o = _template(JointState(name=["pms_motor"], effort=[4e301]), [4e301])
+    f_t, f_o = _template(Float64(data=5e301), [5e301])
+    sig_msg = Float64MultiArray(data=[6e301 + i * 1e300 for i in range(len(SIGNAL_NAMES))])
+    sig_msg.layout.dim = [MultiArrayDimension(label=",".join(SIGNAL_NAMES), size=len(SIGNAL_NAMES),
+                                              stride=len(SIGNAL_NAMES))]
+    sig_t, sig_o = _template(sig_msg, [6e301 + i * 1e300 for i in range(len(SIGNAL_NAMES))])
+    clk_t = bytearray(serialize_message(Clock()))
+    bools = [serialize_message(Bool(data=False)), serialize_message(Bool(data=True))]
+    stamp, d = struct.Struct("<iI"), struct.Struct("<d")
     n = round(seconds * rate)
     count = 1
     for k in tqdm(range(n), desc="writing the long bag", unit="sample", mininterval=2.0, file=sys.stderr):
@@ -175,25 +200,30 @@ def write_long_bag(path: Path, seconds: float, rate: float = 1000.0) -> int:
         ns = round(t * 1e9) + 1_000_000
         sec, nsec = divmod(ns, 1_000_000_000)
         y = 1200.0 * (1.0 - math.exp(-t / 0.1)) + math.sin(k)
-        js.header.stamp.sec, js.header.stamp.nanosec = sec, nsec
-        js.position, js.velocity, js.effort = [y * t], [y * 0.10471975511965977], [1.0 + 1e-6 * k]
-        cmd.header.stamp = js.header.stamp
-        cmd.effort = [1.0 + 1e-6 * k]
-        sig.data = [1.0, 1200.0 - y, 0.0, 1.0, 0.0, 0.5, y, 0.0, 1200.0, 1200.0 - y, 1.0, ns * 1e-9, 1 / rate, 0.0]
-        clk.clock = js.header.stamp
-        w.write(ch["/joint_states"], ns, serialize_message(js))
-        w.write(ch["/clock"], ns + 1, serialize_message(clk))
-        for i, (topic, value) in enumerate((("/applied_voltage", 1.0), ("/setpoint_rpm", 1200.0),
-                                             ("/eta_hat", 0.5), ("/eta_hat_rls", 0.4))):
-            f.data = value + 1e-6 * k
-            w.write(ch[topic], ns + 2 + i, serialize_message(f))
-        w.write(ch["/voltage_command"], ns + 10, serialize_message(cmd))
-        w.write(ch["/controller_signals"], ns + 11, serialize_message(sig))
-        w.write(ch["/fault_detected"], ns + 12, serialize_message(Bool(data=k % 2 == 0)))
+        u = 1.0 + 1e-6 * k
+        for buf in (js_t, cmd_t):
+            stamp.pack_into(buf, 4, sec, nsec)
+        stamp.pack_into(clk_t, 4, sec, nsec)
+        for off, v in zip(js_o, (y * t, y * 0.10471975511965977, u), strict=True):
+            d.pack_into(js_t, off, v)
+        d.pack_into(cmd_t, cmd_o[0], u)
+        for off, v in zip(sig_o, (u, 1200.0 - y, 0.0, 1.0, 0.0, 0.5, y, 0.0, 1200.0, 1200.0 - y, 1.0, ns * 1e-9,
+                                  1 / rate, 0.0), strict=True):
+            d.pack_into(sig_t, off, v)
+        w.write(ch["/joint_states"], ns, bytes(js_t))
+        w.write(ch["/clock"], ns + 1, bytes(clk_t))
+        for i, (topic, value) in enumerate((("/applied_voltage", u), ("/setpoint_rpm", 1200.0),
+                                             ("/eta_hat", 0.5 + 1e-6 * k), ("/eta_hat_rls", 0.4))):
+            d.pack_into(f_t, f_o[0], value)
+            w.write(ch[topic], ns + 2 + i, bytes(f_t))
+        w.write(ch["/voltage_command"], ns + 10, bytes(cmd_t))
+        w.write(ch["/controller_signals"], ns + 11, bytes(sig_t))
+        w.write(ch["/fault_detected"], ns + 12, bools[k % 2])
         count += 9
         if k % round(rate) == 0:
-            w.write(ch["/diagnostics"], ns + 13, serialize_message(fe))
+            w.write(ch["/diagnostics"], ns + 13, fe_bytes)
             count += 1
+        w.flush_due()
     w.close()
     return count
 
@@ -249,8 +279,11 @@ def bench_reader_question(bag: Path, repeats: int = 3) -> dict:
 
     out = {}
     for label, topics in (("analysis_topics", needed), ("all_topics", None)):
-        t_ours, t_theirs = _best(lambda tp=topics: ours(tp), repeats), _best(lambda tp=topics: theirs(tp), repeats)
-        out[label] = {"ours_s": t_ours, "rosbags_s": t_theirs, "speedup": t_theirs / t_ours}
+        # CPU time of this (single-threaded) process: on a machine shared with other jobs, wall time
+        # measures the neighbours as much as the code.
+        t_ours = _best(lambda tp=topics: ours(tp), repeats, clock=time.process_time)
+        t_theirs = _best(lambda tp=topics: theirs(tp), repeats, clock=time.process_time)
+        out[label] = {"ours_cpu_s": t_ours, "rosbags_cpu_s": t_theirs, "speedup": t_theirs / t_ours}
     return out
 
 
@@ -262,6 +295,8 @@ def main() -> int:
     ap.add_argument("--long", type=float, default=None, metavar="S",
                     help="write a bag of S seconds at 1 kHz (no DDS) and answer the reader question on it")
     ap.add_argument("--read-only", action="store_true", help="with --long: skip the DDS recording part")
+    ap.add_argument("--reuse", action="store_true", help="with --long: read the long bag written before")
+    ap.add_argument("--repeats", type=int, default=3, help="with --long: best of this many runs, each reader")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -270,16 +305,23 @@ def main() -> int:
     if args.long is not None:
         bag = out / "long_bag"
         t = time.perf_counter()
-        n = write_long_bag(bag, args.long)
+        if args.reuse and (bag / "metadata.yaml").is_file():
+            from servo_fts.bagfile.reader import BagReader
+
+            with BagReader(bag) as r:
+                n = r.message_count
+        else:
+            n = write_long_bag(bag, args.long)
         res["long"] = {"seconds": args.long, "messages": n, "write_s": time.perf_counter() - t,
                        "bytes": sum(p.stat().st_size for p in bag.iterdir())}
-        res["long"].update(bench_reader_question(bag))
+        res["long"].update(bench_reader_question(bag, repeats=args.repeats))
+        res["long"]["repeats"] = args.repeats
         res["machine"]["loadavg_end"] = os.getloadavg()
         (out / "bench_bag_long.json").write_text(json.dumps(res, indent=1))
         for label in ("analysis_topics", "all_topics"):
             x = res["long"][label]
-            print(f"{args.long:g} s bag, {n} messages, {label}: ours {x['ours_s']:.2f} s, rosbags {x['rosbags_s']:.2f} s "
-                  f"-> x{x['speedup']:.1f}")
+            print(f"{args.long:g} s bag, {n} messages, {label}: ours {x['ours_cpu_s']:.2f} s CPU, "
+                  f"rosbags {x['rosbags_cpu_s']:.2f} s CPU -> x{x['speedup']:.1f}")
         print(f"load average {res['machine']['loadavg_start']} -> {res['machine']['loadavg_end']}")
         if args.read_only:
             return 0
