@@ -43,9 +43,9 @@ from servo_fts.experiments.spec import (
 )
 from servo_fts.rostools import topics as tps
 
-READY_TIMEOUT = 20.0
+READY_TIMEOUT = 60.0  # s for nodes to start and be discovered (minutes-long loads on a shared machine)
 DRAIN_S = 0.05  # s recorded after the window
-STALL_S = 20.0  # s without a new sample: the loop is stuck, not slow
+STALL_S = 30.0  # s without a new sample: the loop is stuck, not slow
 
 
 CONFIGURE, ACTIVATE = 1, 3  # lifecycle_msgs/msg/Transition ids
