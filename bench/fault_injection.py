@@ -174,7 +174,20 @@ def run(cmd: list[str], timeout: float = 60.0, cwd: Path | None = None) -> Run:
                    time.monotonic() - t0, peak, timed_out)
 
 
+def demote(pid: int) -> None:
+    """Every thread of `pid` and its descendants to SCHED_OTHER: the nodes run SCHED_FIFO, and a killed
+    real-time process starved by another real-time hog on the machine would otherwise never get to exit."""
+    with contextlib.suppress(psutil.Error):
+        procs = [psutil.Process(pid), *psutil.Process(pid).children(recursive=True)]
+        for proc in procs:
+            with contextlib.suppress(OSError):
+                for tid in os.listdir(f"/proc/{proc.pid}/task"):
+                    with contextlib.suppress(OSError):
+                        os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+
+
 def killpg(pid: int) -> None:
+    demote(pid)
     with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(pid, signal.SIGKILL)
 
@@ -196,7 +209,12 @@ class Procs:
     def stop_all(self) -> None:
         for p in reversed(self.items):
             with contextlib.suppress(Exception):
-                p.stop(timeout=3.0)
+                p.kill(signal.SIGINT)
+                p.proc.wait(3.0)
+            if p.alive():
+                killpg(p.pid)
+            with contextlib.suppress(Exception):
+                p.stop(timeout=1.0)
         self.items.clear()
 
     def __enter__(self) -> Procs:
@@ -624,6 +642,7 @@ def group_sigkill(log_dir: Path, tmp: Path) -> None:
                 time.sleep(0.5)
             desc = [f"{k.pid}:{' '.join(k.cmdline()[-3:])[:40]}" for k in alive if k.is_running()]
             for k in kids:  # what it started is ours to clean up
+                demote(k.pid)
                 with contextlib.suppress(psutil.Error):
                     k.kill()
             ok = not alive and not left
