@@ -196,6 +196,10 @@ def main(args: list[str] | None = None) -> None:
                 stop_process(p)
             _fail(str(exc))
         try:
+            for n in nodes:  # one process: the driver's and controller's SCHED_FIFO apply to all of it
+                realtime = getattr(n, "apply_realtime", None)
+                if realtime is not None:
+                    realtime()
             spin(nodes, multithreaded=multithreaded)
         finally:
             for p in procs:

@@ -156,5 +156,8 @@ def run_node(factory: Callable[[], object], args: Sequence[str] | None = None) -
         print(f"error: {one_line(exc)}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    realtime = getattr(node, "apply_realtime", None)
+    if realtime is not None:
+        realtime()
     spin([node])
     return 0
