@@ -251,3 +251,35 @@ def test_a_foreign_license_or_a_bare_notice_is_reported(tmp_path):
     assert ah.problem(p) == "copyright notice without the Apache-2.0 boilerplate"
     p.write_text("# Copyright 2019 Someone Else\n#\n" + "".join(f"# {b}".rstrip() + "\n" for b in ah.BOILERPLATE))
     assert ah.problem(p) is None  # another year or holder is fine: the license is what must match
+
+
+# -- scripts/lint_fix.py: the mechanical fixes it applies for the lead's final lint pass -------------
+def _lint_fix():
+    spec = importlib.util.spec_from_file_location("lint_fix", ROOT / "scripts" / "lint_fix.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_lint_fix_moves_closing_quotes_adds_periods_and_leaves_two_line_summaries_alone():
+    lf = _lint_fix()
+    src = ('"""Module summary\n\nBody text."""\n\n\n'
+           'def f():\n    """The value of f"""\n    return 1\n\n\n'
+           'def g():\n    """A summary that goes on\n    over two lines."""\n    return 2\n\n\n'
+           'def h():\n    """Already fine: a colon ends it:"""\n')
+    out = lf.fix_docstrings(src, d401=True)
+    compile(out, "sample.py", "exec")
+    assert out.startswith('"""Module summary.\n\nBody text.\n"""\n')  # D400 + D209
+    assert '    """Return the value of f."""\n' in out  # D401 (opt-in) + D400
+    assert '    """Return a summary that goes on\n    over two lines.\n    """\n' in out  # no period mid-sentence
+    assert '"""Already fine: a colon ends it:"""' in out  # nothing safe to add after ':'
+    assert lf.fix_docstrings(out, d401=True) == out  # a second pass changes nothing
+
+
+def test_lint_fix_marks_only_imports_after_matplotlib_use_or_sys_path():
+    lf = _lint_fix()
+    src = "import matplotlib\n\nmatplotlib.use('Agg')\nimport matplotlib.pyplot as plt\n\n\n\n"
+    out = lf.fix_lines(src, [(4, "E402"), (7, "W391")])
+    assert out == "import matplotlib\n\nmatplotlib.use('Agg')\nimport matplotlib.pyplot as plt  # noqa: E402\n"
+    other = "X = 1\nimport os\n"
+    assert lf.fix_lines(other, [(2, "E402")]) == other  # a plain late import is for a person to move
