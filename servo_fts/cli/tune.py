@@ -6,7 +6,7 @@
 
 Minimises the mean of the documented cost (docs/tuning.md: tracking error, steady-state error and
 bands, overshoot, saturation, settling) over the training cases of a robustness set, starting
-from the --base gains, with CMA-ES (default) or differential evolution, within --budget
+from the --base gains, with differential evolution (default) or CMA-ES, within --budget
 candidate gain sets. Writes a ROS 2 params file for the controller node (`controller --ros-args
 --params-file tuned.yaml`, or `experiment --gain-set tuned.yaml`) and prints the tuned, the
 retuned and the printed (thesis) gains on the same cost, on the training and on held-out cases.
@@ -58,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="length of each run [s] (default 2)")
     p.add_argument("--u-limit", type=float, dest="u_limit", help="controller output limit [V] (default 2.5)")
     p.add_argument("--budget", type=int, help="candidate gain sets to evaluate (default 240)")
-    p.add_argument("--optimizer", choices=OPTIMIZERS, help="cma (CMA-ES, default) or de (differential evolution)")
+    p.add_argument("--optimizer", choices=OPTIMIZERS, help="de (differential evolution, default) or cma (CMA-ES)")
     p.add_argument("--seed", type=int, help="optimiser seed (default 0)")
     p.add_argument("--workers", type=int, help="evaluation processes (default 2)")
     p.add_argument("--span-decades", type=float, dest="span_decades",

@@ -23,8 +23,9 @@ error of a rig that differs from the default is part of what the tuning has to c
 Search: the law's continuous gains (`SEARCH_GAINS`), each on a log scale between base/10^span
 and base*10^span (clipped to the gain's declared range), normalised to the unit cube; options
 (regressor, projection, eta0) and scale-redundant gains (ADFTSMC-2's kd) stay at the base value.
-Optimisers: CMA-ES (`cma`) or scipy's differential evolution, both started from the base gains
-and both evaluating a whole population at once, so the evaluator can run it in parallel.
+Optimisers: scipy's differential evolution (default: measured the better of the two here) or
+CMA-ES (`cma`), both started from the base gains and both evaluating a whole population at once,
+so the evaluator can run it in parallel.
 
 Evaluation goes through a small interface (`Evaluator.costs`): `BatchEvaluator` runs all pairs
 of (gains, case) as one vectorised batch (`servo_fts.core.batch`), `ScalarEvaluator` runs
@@ -402,7 +403,7 @@ class TuneOptions:
     span_decades: float = field(default=1.0, metadata=spec("1", 0.05, 6.0, "search base/10^span .. base*10^span"))
     seed: int = field(default=0, metadata=spec("1", 0, 2**31 - 1, "optimiser seed"))
     workers: int = field(default=2, metadata=spec("1", 1, 256, "evaluation processes"))
-    optimizer: str = "cma"
+    optimizer: str = "de"  # measured better here than CMA-ES (docs/tuning.md, bench/bench_tune.py)
     model: str = "default"  # the plant the laws are built on: "default" PMSParams (the node's) or "plant"
     robustness: RobustnessSpec = RobustnessSpec()
     weights: CostWeights = CostWeights()
