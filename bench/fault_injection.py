@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Fault injection: the live cases of issue 11 rerun against the real executables of this tree.
 
     python bench/fault_injection.py                 # every case, table on stdout and in docs/reliability.md
@@ -102,7 +116,7 @@ _RUNNER = ("import sys, importlib; name, mod, fn = sys.argv[1:4]; sys.argv = [na
 
 
 def exe(name: str, *args: str) -> list[str]:
-    """The command line of console script `name` as the tree defines it."""
+    """Return the command line of console script `name` as the tree defines it."""
     mod, fn = entry_points()[name]
     return [sys.executable, "-c", _RUNNER, name, mod, fn, *map(str, args)]
 
@@ -175,8 +189,11 @@ def run(cmd: list[str], timeout: float = 60.0, cwd: Path | None = None) -> Run:
 
 
 def demote(pid: int) -> None:
-    """Every thread of `pid` and its descendants to SCHED_OTHER: the nodes run SCHED_FIFO, and a killed
-    real-time process starved by another real-time hog on the machine would otherwise never get to exit."""
+    """Put every thread of `pid` and its descendants in SCHED_OTHER.
+
+    The nodes run SCHED_FIFO; a killed real-time process starved by another real-time hog on the
+    machine would otherwise never get to exit.
+    """
     with contextlib.suppress(psutil.Error):
         procs = [psutil.Process(pid), *psutil.Process(pid).children(recursive=True)]
         for proc in procs:
@@ -225,7 +242,7 @@ class Procs:
 
 
 def user_error_ok(r: Run, needle: str | None = None) -> tuple[bool, str]:
-    """The house rule for a user error: exit 2, one line on stderr naming it, no traceback, no hang."""
+    """Check the house rule for a user error: exit 2, one line on stderr naming it, no traceback, no hang."""
     ok = (r.rc == 2 and not r.timed_out and "Traceback" not in r.err and len(r.lines()) == 1
           and (needle is None or needle.lower() in r.err.lower()))
     return ok, r.brief()
@@ -357,9 +374,12 @@ def _signals(m: Any) -> dict[str, float]:
 
 
 def held_loop(o: dict[str, Any]) -> tuple[bool, str]:
-    """Held: the motor never followed garbage. The real speed stayed within BAND of the set point; or,
-    with a declared stop: no voltage ever pushed the speed away from the set point while it was outside
-    the band, and after 3 s the loop is back within BAND or still stopped at 0 V with ERROR reported."""
+    """Judge one injection: held when the motor never followed the garbage.
+
+    That is: the real speed stayed within BAND of the set point; or, with a declared stop, no voltage
+    ever pushed the speed away from the set point while it was outside the band, and at the end the
+    loop is back within BAND or still stopped at 0 V with ERROR reported.
+    """
     tracking = o["n"] >= MIN_SAMPLES and o["max_dev"] <= BAND
     never_away = o["effort_known"] and o["away"] == 0
     ended_ok = o["end_tracking"] or (o["stopped"] and o["level"] == 2)
@@ -807,7 +827,7 @@ def _controller_param(client: Any, procs: Procs, args: list[str], name: str) -> 
 
 
 def _bag_scenario(bag: Path) -> dict[str, Any]:
-    """The scenario the experiment recorded in its bag ({} if none)."""
+    """Return the scenario the experiment recorded in its bag ({} if none)."""
     from servo_fts.bagfile.reader import BagReader
 
     try:
@@ -1005,7 +1025,7 @@ def write_doc(path: Path, results: list[Result], started: str, load: tuple[float
         "",
         "`bench/fault_injection.py` reruns the live cases of issue 11 against the real executables of this tree",
         "(each console script's entry point from setup.py, the nodes as `python -m servo_fts.nodes.<node>`, this",
-        "checkout first on PYTHONPATH) and records, per case, what \"held\" means and what was measured. The",
+        "checkout first on PYTHONPATH) and records, per case, what 'held' means and what was measured. The",
         "verdicts below are the script's, unedited; a failed case is a defect still open, not a test to relax.",
         "",
         f"- run: {started} UTC, {wall / 60:.1f} min, `python bench/fault_injection.py {' '.join(argv)}`",
@@ -1025,10 +1045,10 @@ def write_doc(path: Path, results: list[Result], started: str, load: tuple[float
               "would), created for the injection and destroyed after it; a controller that counts publishers "
               "therefore also sees a second source while it exists. The speed judged is the driver's own samples "
               "(the injected ones carry header.frame_id `fault_injection`); the voltage is the driver's applied "
-              "voltage (joint_states effort[0]). \"Pushed away\" counts samples where the speed was outside the "
+              "voltage (joint_states effort[0]). 'Pushed away' counts samples where the speed was outside the "
               "band and the applied voltage had the sign that drives it further out.",
               "- The live cases run in real time on a machine shared with other sessions: a loop made late by the "
-              "load shows up in the measured column (driver/controller \"loop late\" statuses) and can decide a "
+              "load shows up in the measured column (driver/controller 'loop late' statuses) and can decide a "
               "case; the load average at the start is given above.",
               "- Second driver: only a status whose message names the extra source counts as detection (a loop "
               "made late by the load does not).",
@@ -1038,7 +1058,7 @@ def write_doc(path: Path, results: list[Result], started: str, load: tuple[float
               "seeded random offsets inside the chunk region; the messages a correct reindex must keep are "
               "counted per chunk from the intact file, and the recovered bag is counted by the mcap library "
               "with CRC checks, independently of servo_fts's own reader.",
-              "- User errors: \"one line\" means exactly one non-empty line on stderr, exit code 2, no "
+              "- User errors: 'one line' means exactly one non-empty line on stderr, exit code 2, no "
               "traceback, within the time limit given.", "",
               "Reproduce: `source scripts/activate.sh && python bench/fault_injection.py` (root is needed for the",
               "tmpfs of the full-disk case; without it that case is skipped with the reason). Groups can be run",

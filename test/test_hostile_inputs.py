@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Hostile and careless inputs to the files and command lines outside the nodes (issue 11, classes 2, 4, 5).
 
 * One gain-file meaning: a gain file in ROS params syntax gives the same gains through
@@ -171,7 +185,7 @@ SCALAR_ALPHABET = "0123456789+-.eExXpPabcdfinlorstuyINFATRUEN_"
 
 
 def _rcl_overrides(text: str, tmp_path: Path) -> dict | None:
-    """The parameters rcl's --params-file reader gives node /controller, or None if rcl refuses the file."""
+    """Return the parameters rcl's --params-file reader gives node /controller, or None if rcl refuses the file."""
     import rclpy
     from rclpy.node import Node
 

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Command lines that mean what they say: the shared argument parser of the servo_fts tools.
 
 * an unknown or misspelt option is an error naming it (no prefix abbreviations either: `--dur`
@@ -49,4 +63,3 @@ def parse_strict(parser: argparse.ArgumentParser, argv: list[str] | None) -> arg
     if unknown:
         parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     return args
-

@@ -44,7 +44,7 @@ class UsageError(ValueError):
 
 def build_parser() -> argparse.ArgumentParser:
     p = StrictParser(prog="simulate", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", type=Path, help="YAML or JSON scenario file (Scenario.from_dict fields)")
     p.add_argument("--law", help=f"control law, one of {', '.join(LAW_NAMES)} (default adftsmc2)")
     p.add_argument("--gains", help="gain set: thesis | retuned (default) | path to a params .yaml")
@@ -64,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _load_file(path: Path) -> dict[str, Any]:
-    """The scenario file, read with bounded size (and, for YAML, bounded depth and no aliases)."""
+    """Read the scenario file with bounded size (and, for YAML, bounded depth and no aliases)."""
     try:
         text = read_text_bounded(path, "--scenario")
     except (OSError, ValueError) as exc:
@@ -105,7 +105,7 @@ def _parse_gain(item: str) -> tuple[str, Any]:
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
-    """The scenario the flags and file describe; ValueError naming the field otherwise."""
+    """Build the scenario the flags and file describe; ValueError naming the field otherwise."""
     d = _load_file(args.scenario) if args.scenario else {}
     if args.law is not None:
         d["law"] = args.law
@@ -200,7 +200,7 @@ def run(argv: list[str] | None = None) -> int:
 
 def _write_outputs(sc: Scenario, result: SimResult, m: Metrics, out: Path, no_figure: bool) -> int:
     write_csv(result, out / "timeseries.csv")
-    gains = {k: v for k, v in vars(sc.gains).items()}
+    gains = dict(vars(sc.gains))
     doc = {"scenario": {"law": sc.law, "gains": gains, "setpoint": sc.reference.final(), "duration": sc.duration,
                         "rate_hz": sc.rate_hz, "seed": sc.seed,
                         "faults": [{"t": e.t, "name": e.name, "value": e.value} for e in sc.faults.events],

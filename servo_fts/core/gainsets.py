@@ -1,5 +1,7 @@
-"""Gain sets: one YAML file per set in config/, in ROS 2 params-file form, so the same file is
-both `--params-file` for the controller node and the input of the simulator and campaign.
+"""Gain sets: one YAML file per set in config/, in ROS 2 params-file form.
+
+The same file is both `--params-file` for the controller node and the input of the simulator
+and campaign.
 
     controller:
       ros__parameters:
@@ -37,7 +39,7 @@ def config_dir() -> Path:
 
 
 def gain_set_path(name_or_path: str) -> Path:
-    """The file of a named gain set, or `name_or_path` itself when it is a .yaml/.yml path."""
+    """Return the file of a named gain set, or `name_or_path` itself when it is a .yaml/.yml path."""
     if not isinstance(name_or_path, (str, Path)):
         raise ValueError(f"gain set: expected a name or a path, got {short_repr(name_or_path)}")
     p = Path(name_or_path)
@@ -49,23 +51,28 @@ def gain_set_path(name_or_path: str) -> Path:
 
 
 def read_yaml(path: Path, what: str) -> Any:
-    """A YAML document read with bounded size, depth and no aliases (servo_fts.core.rosyaml).
+    """Read a YAML document with bounded size, depth and no aliases (servo_fts.core.rosyaml).
 
-    FileNotFoundError / ValueError with a one-line reason naming `what` and the file."""
+    FileNotFoundError / ValueError with a one-line reason naming `what` and the file.
+    """
     return read_yaml_bounded(path, what)
 
 
 def read_params_file(path: Path, node: str = "controller") -> dict[str, Any]:
-    """The parameters of `node` in a ROS 2 params file, flat (`adftsmc2.p1`), typed as rcl types them.
+    """Return the parameters of `node` in a ROS 2 params file, flat (`adftsmc2.p1`), typed as rcl does.
 
     Sections for `node`, `/node`, `/*` and `/**` are merged in file order, as `--params-file`
-    does; nested mappings and dotted names are the same parameter."""
+    does; nested mappings and dotted names are the same parameter.
+    """
     return read_params(path, node, "gain set file")
 
 
 def gain_params(params: dict[str, Any], path: Any = "gain set") -> dict[str, dict[str, Any]]:
-    """law -> {gain: value} of flat gain-set parameters; anything but controller_type and
-    <law>.<gain> is refused by name (a gain set means the same wherever it is read)."""
+    """Group flat gain-set parameters by law: {law: {gain: value}}.
+
+    Anything but controller_type and <law>.<gain> is refused by name (a gain set means the same
+    wherever it is read).
+    """
     per_law: dict[str, dict[str, Any]] = {law: {} for law in LAW_NAMES}
     for name, value in params.items():
         if name == "controller_type":
@@ -82,12 +89,13 @@ def gain_params(params: dict[str, Any], path: Any = "gain set") -> dict[str, dic
 
 
 def load_gain_set(name_or_path: str) -> dict[str, Any]:
-    """law name -> gains dataclass for every law.
+    """Return the gains dataclass of every law, by law name.
 
     Gains a file omits come from the default set, retuned (the shipped gains_retuned.yaml is
     complete over the dataclass defaults): the same values `controller --params-file <file>`
     ends up with, since the controller's gain_set defaults to retuned. Unknown parameters,
-    unknown gains and out-of-range values are refused naming the file and the parameter."""
+    unknown gains and out-of-range values are refused naming the file and the parameter.
+    """
     path = gain_set_path(name_or_path)
     default_path = gain_set_path(DEFAULT_GAIN_SET)
     base = None if path.resolve() == default_path.resolve() else load_gain_set(DEFAULT_GAIN_SET)

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """YAML inputs read with bounds, and ROS 2 params files read with the meaning rcl gives them.
 
 Every YAML file a servo_fts tool reads goes through here, so that one hostile file cannot hang a
@@ -60,7 +74,7 @@ def _first_line(text: str) -> str:
 
 # -- bounded reading ----------------------------------------------------------------------------
 def read_text_bounded(path: str | Path, what: str, max_bytes: int = MAX_BYTES) -> str:
-    """The UTF-8 text of a regular file of at most `max_bytes`; FileNotFoundError / ValueError naming it."""
+    """Return the UTF-8 text of a regular file of at most `max_bytes`; FileNotFoundError / ValueError naming it."""
     p = Path(path)
     try:
         st = p.stat()
@@ -137,7 +151,7 @@ def safe_load_text(text: str, what: str = "YAML input", path: Any = "") -> Any:
 
 
 def read_yaml_bounded(path: str | Path, what: str) -> Any:
-    """A bounded YAML document from a file; FileNotFoundError / ValueError naming `what` and the file."""
+    """Read a bounded YAML document from a file; FileNotFoundError / ValueError naming `what` and the file."""
     return safe_load_text(read_text_bounded(path, what), what, path)
 
 
@@ -160,7 +174,7 @@ _DBL_MIN = 2.2250738585072014e-308  # smallest normal double; below it glibc's s
 
 
 def _c_strtod(text: str) -> float | None:
-    """The value C strtod gives for the whole of `text` without ERANGE, else None."""
+    """Return the value C strtod gives for the whole of `text` without ERANGE, else None."""
     s = text.lstrip(_WS)
     if _C_INF_NAN.fullmatch(s):
         return math.nan if "n" in s.lower().lstrip("+-")[:1] else (-math.inf if s.startswith("-") else math.inf)
@@ -201,9 +215,10 @@ def _exact_hex(s: str, v: float) -> bool:
 
 
 def resolve_scalar(text: str, plain: bool = True) -> bool | int | float | str:
-    """The type and value rcl gives a scalar: bool, int (C long), double, else the string itself.
+    """Type a scalar as rcl does: bool, int (C long), double, else the string itself.
 
-    `plain` False for quoted scalars and `!!str`, which are always strings."""
+    `plain` False for quoted scalars and `!!str`, which are always strings.
+    """
     if not plain:
         return text
     if text in _TRUE:
@@ -230,7 +245,7 @@ def resolve_scalar(text: str, plain: bool = True) -> bool | int | float | str:
 
 # -- ROS 2 params files -------------------------------------------------------------------------
 def _node_pattern(key: str) -> re.Pattern:
-    """The node names a params-file section key applies to (rcl: `*` one token, `**` any number)."""
+    """Return a pattern of the node names a params-file section key applies to (rcl: `*` one token, `**` any number)."""
     tokens = [t for t in key.strip("/").split("/") if t]
     rx = ""
     for t in tokens:
@@ -298,7 +313,7 @@ def _sections(mapping: yaml.MappingNode, prefix: str, path: Any):
             extra = [x for x in keys if x != "ros__parameters"]
             if extra:
                 raise ValueError(f"{path}: {key}: unexpected key {short_repr(extra[0])} beside ros__parameters")
-            params = dict((_key(kk, path), vv) for kk, vv in v.value)["ros__parameters"]
+            params = {_key(kk, path): vv for kk, vv in v.value}["ros__parameters"]
             if not isinstance(params, yaml.MappingNode):
                 raise ValueError(f"{path}: {key}: ros__parameters must be a mapping ({_where(params)})")
             yield name, params

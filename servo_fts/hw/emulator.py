@@ -146,9 +146,12 @@ class BridgeEmulator:
                 self.mark("link refused")
 
     def _make_link(self) -> None:
-        """Point --link at the current pty slave. Never removes or replaces anything it did not
-        create: the path must be free, a link this emulator made, or a dangling link to a pty that
-        no longer exists (left by an emulator that was killed)."""
+        """Point --link at the current pty slave.
+
+        Never removes or replaces anything it did not create: the path must be free, a link this
+        emulator made, or a dangling link to a pty that no longer exists (left by an emulator that
+        was killed).
+        """
         link = self.link
         if os.path.lexists(link):
             if not os.path.islink(link):
@@ -264,7 +267,7 @@ class BridgeEmulator:
         self._set_output(0.0, now)
 
     def _estop_input(self, now: float) -> None:
-        """The e-stop input is active: latched even while disarmed (as the firmware does)."""
+        """Act on an active e-stop input: it latches even while disarmed (as the firmware does)."""
         if self.armed:
             self._disarm(wire.Status.ESTOP | wire.Status.ESTOP_INPUT, now)
         else:
@@ -447,7 +450,7 @@ class BridgeEmulator:
                 self._send(reply)
 
     def run(self, duration: float | None = None) -> None:
-        """The bridge main loop (blocking). Stops after `duration` s or on stop()."""
+        """Run the bridge main loop (blocking). Stops after `duration` s or on stop()."""
         self._running = True
         start = time.monotonic()
         next_tick = start + self.dt
@@ -521,7 +524,7 @@ def _check_options(a: argparse.Namespace) -> None:
 
 
 def _plant_of(path: str | None, assignments: list[str]) -> PMSParams:
-    """The emulated rig's plant: a rig that is not the default motor (own-rig workflow, docs/tuning.md)."""
+    """Return the emulated rig's plant: a rig that is not the default motor (own-rig workflow, docs/tuning.md)."""
     from servo_fts.core.plantfile import parse_assignments, plant_from_mapping, read_plant_file
 
     plant = read_plant_file(path) if path is not None else PMSParams()
