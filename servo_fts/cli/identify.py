@@ -60,7 +60,8 @@ def unfilter(y: np.ndarray, corner_rad_s: float, dt: float) -> np.ndarray:
     """Invert the driver's exact first-order measurement filter, y[k+1] = y[k] + a (x[k+1] - y[k]).
 
     The calibration models the motor, not the filter; left in, its 1/corner lag biases the fit.
-    Returns x[1:] aligned with y[1:] (one sample shorter)."""
+    Returns x[1:] aligned with y[1:] (one sample shorter).
+    """
     if corner_rad_s <= 0:
         return y[1:]
     a = 1.0 - float(np.exp(-corner_rad_s * dt))
