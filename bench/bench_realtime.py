@@ -49,8 +49,10 @@ def busy(n: int = 2) -> list[subprocess.Popen]:
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
 
 
-def bare(seconds: float, env: dict[str, str]) -> tuple[float, float]:
-    out = subprocess.run([sys.executable, "-c", BARE, str(seconds)], capture_output=True, text=True, env=env,
+def bare(seconds: float, env: dict[str, str], fifo: bool = False) -> tuple[float, float]:
+    """The bare timer on the normal scheduler, or (fifo) at SCHED_FIFO 40 as the nodes run."""
+    cmd = [sys.executable, "-c", BARE, str(seconds)]
+    out = subprocess.run((["chrt", "-f", "40"] if fifo else []) + cmd, capture_output=True, text=True, env=env,
                          timeout=seconds + 60).stdout.split()
     return float(out[0]), float(out[1])
 
@@ -152,15 +154,17 @@ def main() -> None:
     log_dir = Path(tempfile.mkdtemp(prefix="bench_realtime_"))
     print(f"machine: {os.cpu_count()} cores, load average at start {os.getloadavg()[0]:.2f}; "
           f"{args.seconds:g} s per phase; logs in {log_dir}")
-    b_idle = bare(args.seconds, env)
-    procs = busy(2)
-    try:
-        b_load = bare(args.seconds, env)
-    finally:
-        for p in procs:
-            p.kill()
-    print(f"bare rclpy 1 kHz timer: idle {b_idle[0]:.0f} Hz, {b_idle[1]:.2f} % late; "
-          f"two busy cores {b_load[0]:.0f} Hz, {b_load[1]:.2f} % late\n")
+    for fifo in (False, True):
+        b_idle = bare(args.seconds, env, fifo)
+        procs = busy(2)
+        try:
+            b_load = bare(args.seconds, env, fifo)
+        finally:
+            for p in procs:
+                p.kill()
+        print(f"bare rclpy 1 kHz timer ({'SCHED_FIFO 40' if fifo else 'normal scheduler'}): idle {b_idle[0]:.0f} Hz, "
+              f"{b_idle[1]:.2f} % late; two busy cores {b_load[0]:.0f} Hz, {b_load[1]:.2f} % late")
+    print()
     print("| law | phase | rate min / mean [Hz] | late periods | missed | longest period [ms] | oldest sample "
           "[ms] | max \\|y - r\\| [rpm] | outcome |")
     print("|---|---|---|---|---|---|---|---|---|")

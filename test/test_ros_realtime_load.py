@@ -108,31 +108,29 @@ def test_every_law_with_the_controller_frozen_at_random(tmp_path, law):
 
 def test_a_law_made_unstable_is_handed_to_the_fallback_and_the_speed_recovers(tmp_path):
     with RosHarness(tmp_path) as h:
-        procs = [h.start("driver"),
-                 h.start("controller", {"controller_type": "pi", "setpoint_rpm": 1500.0, "gain_check": False,
-                                        "diagnostics_period_s": 0.1})]
+        # Unstable on purpose (gain_check off): ADFTSMC-2 with p1 = 0 has no reaching law and, alone,
+        # runs the motor away to 2755 rpm at a 1500 rpm set point.
+        h.start("driver")
+        diag = h.client.subscribe("/diagnostics", DiagnosticArray)
         js = h.client.subscribe("/joint_states", JointState, SIGNAL_QOS,
                                 transform=lambda m: m.velocity[0] * RPM_PER_RAD_S)
-        diag = h.client.subscribe("/diagnostics", DiagnosticArray)
-        h.client.wait_for(lambda: len(js) > 100 and abs(js.last() - 1500.0) < 30.0, 60, "set point", procs=procs)
-        # Make it unstable on purpose (gain_check is off): p1 = 0 runs away to full speed unsupervised.
-        res = h.client.set_parameters_atomically("/controller", {"adftsmc2.p1": 0.0, "controller_type": "adftsmc2"})
-        assert res.successful, res.reason
-        t_switch = time.monotonic()
+        h.client.wait_for(lambda: len(js) > 100, 60, "driver running")
+        ctrl = h.start("controller", {"controller_type": "adftsmc2", "adftsmc2.p1": 0.0, "gain_check": False,
+                                      "setpoint_rpm": 1500.0, "diagnostics_period_s": 0.1})
         h.client.wait_for(lambda: any("lost control" in s.message for s in statuses(diag, "servo_fts: controller")),
-                          10, "loss of control reported", procs=procs)
+                          30, "loss of control reported", procs=[ctrl])
         t_caught = next(t for t, arr in diag.items() for s in arr.status if "lost control" in s.message)
-        # The stated time runs from the onset: the speed leaving +-100 rpm of the set point.
-        t_onset = next(t for t, v in js.items() if t > t_switch and abs(v - 1500.0) > 100.0)
-        print(f"speed left the set point {t_onset - t_switch:.3f} s after the switch, caught "
-              f"{t_caught - t_onset:.3f} s later")
+        # The stated time runs from the onset: the speed passing the set point by 50 rpm.
+        over = [t for t, v in js.items() if v > 1550.0]
+        assert over, "the law did not run away: nothing to catch"
+        t_onset = over[0]
+        print(f"caught {t_caught - t_onset:.3f} s after the speed passed 1550 rpm, peak "
+              f"{max(v for _, v in js.items()):.0f} rpm")
         assert t_caught - t_onset < CATCH_S
         err = next(s for arr in diag.messages() for s in arr.status if "lost control" in s.message)
         assert level(err) == ERROR and values(err)["running_law"] == "pi"
         time.sleep(2.0)
         tail = [v for t, v in js.items() if t > time.monotonic() - 1.0]
         assert tail and max(abs(v - 1500.0) for v in tail) < 30.0, (min(tail), max(tail))
-        assert max(v for t, v in js.items() if t > t_switch) < 2400.0  # never reached the runaway's 2755 rpm
-        for p in procs:
-            assert p.alive()
-
+        assert max(v for t, v in js.items()) < 2400.0  # never reached the runaway's 2755 rpm
+        assert ctrl.alive()

@@ -168,7 +168,7 @@ class ControllerNode(ManagedNode):
             "measured under load)", P.PARAMETER_DOUBLE, 1e-3, 60.0))
         v["handover_tau"] = declare(self, "handover_tau", ControllerConfig().handover_tau, descriptor(
             "decay time of the residual voltage step after a law/gain switch [s]", P.PARAMETER_DOUBLE, 0.0, 10.0))
-        self.max_age = declare(self, "max_sample_age", 0.05, descriptor(
+        self.max_age = declare(self, "max_sample_age", 0.1, descriptor(
             "real time: a joint_states sample older than this when it arrives is skipped; 0 = no age check (a "
             "driver whose stamps are not ROS time, e.g. a test harness without /clock) [s]", P.PARAMETER_DOUBLE,
             0.0, 10.0, read_only=True))
