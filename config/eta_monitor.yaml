@@ -2,8 +2,8 @@
 # The decision (servo_fts.core.detection) and how warn_eta was chosen: docs/detection.md.
 eta_monitor:
   ros__parameters:
-    evidence: max           # own RLS estimate and the controller's eta_hat while eta_valid = 1; the larger
-    warn_eta: 0.2           # evidence at or above this for confirm_time -> fault_detected, WARN
+    evidence: agree         # own RLS estimate and the controller's eta_hat while eta_valid = 1: the smaller
+    warn_eta: 0.15          # evidence at or above this for confirm_time -> fault_detected, WARN
     error_eta: 0.6          # ... and ERROR from here
     clear_ratio: 0.5        # clears after confirm_time below warn_eta x clear_ratio
     confirm_time: 0.2       # s (sample time)

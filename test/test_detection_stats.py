@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Fault-detection statistics (servo_fts.core.detection_stats and the `detection_stats` command)."""
 
 from __future__ import annotations
@@ -38,13 +52,15 @@ def test_replay_marks_an_alarm_standing_when_the_fault_comes():
     assert len(fa) == 1 and hit == -math.inf
 
 
-def test_the_chosen_threshold_is_the_smallest_clean_one_that_misses_nothing():
+def test_the_chosen_threshold_is_the_middle_of_the_widest_quiet_and_sharp_run():
     rows = []
-    for th, fa, missed in ((0.1, 3, 0), (0.15, 0, 0), (0.2, 1, 0), (0.25, 0, 0), (0.3, 0, 0), (0.4, 0, 2)):
+    for th, fa, missed in ((0.05, 3, 0), (0.1, 0, 0), (0.15, 1, 0), (0.2, 0, 0), (0.25, 0, 0), (0.3, 0, 0),
+                           (0.35, 0, 1), (0.4, 0, 2)):
         rows.append({"detector": "monitor", "threshold": th, "false_alarms": fa, "false_alarms_per_hour": fa / 2.0,
-                     "missed_eta0.3": missed, "missed_eta1": 0})
+                     "missed_eta0.3": missed, "missed_eta1": 0, "missed_eta0.2": 5})
     chosen = choose_threshold(Curve(rows, 2.0))
-    assert chosen["threshold"] == 0.25  # 0.15 is a lucky dip: 0.2 above it has an alarm
+    assert chosen["threshold"] == 0.25  # [0.2, 0.3] is the widest clean run (0.1 alone is a lucky dip)
+    assert choose_threshold(Curve([{**rows[0], "threshold": 0.1}], 2.0)) is None
 
 
 def test_command_short_run_detects_large_faults_and_writes_its_files(tmp_path, capsys):
@@ -59,7 +75,7 @@ def test_command_short_run_detects_large_faults_and_writes_its_files(tmp_path, c
         assert int(r["missed_eta1"]) == 0
         assert spec.detector.confirm_time <= float(r["delay_median_eta1"]) < 2.0
     # A higher threshold never raises more false alarms than a lower one (same evidence).
-    for kind in ("monitor", "monitor_rls", "monitor_agree", "controller"):
+    for kind in ("monitor", "monitor_rls", "monitor_max", "controller"):
         fa = [int(r["false_alarms"]) for r in rows if r["detector"] == kind]
         assert fa == sorted(fa, reverse=True)
     assert (out / "summary.md").read_text().startswith("Law adftsmc2")

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """detection_stats: false alarms per hour, detection delay and misses of eta_monitor and the controller's eta_hat.
 
     detection_stats                          # 1 h fault free + 84 faulty runs -> out/detection/
@@ -82,7 +96,8 @@ def summary_markdown(spec: StatsSpec, curve: Curve, chosen: dict | None, elapsed
     lines = [
         f"Law {spec.law} (retuned gains, 1 kHz); {spec.ff_runs} fault-free runs x {spec.ff_duration:g} s with a "
         f"set-point step in [{spec.setpoints[0]:g}, {spec.setpoints[1]:g}] rpm and tacho noise "
-        f"{spec.noise_rpm[0]:g}-{spec.noise_rpm[1]:g} rpm; {n_faulty} faulty runs (eta in {list(spec.etas)}, "
+        f"{spec.noise_rpm[0]:g}-{spec.noise_rpm[1]:g} rpm, plant d_k and K_t within +-{100 * spec.plant_spread:g} % "
+        f"of the model; {n_faulty} faulty runs (eta in {list(spec.etas)}, "
         f"{spec.runs_per_eta} each); fault-free time {curve.fault_free_hours:.2f} h (after arming); seed {spec.seed}; "
         f"{elapsed:.0f} s.",
         "",
@@ -119,11 +134,13 @@ def summary_markdown(spec: StatsSpec, curve: Curve, chosen: dict | None, elapsed
             f"{' s' + str(r[f'standing_eta{e:g}']) if r[f'standing_eta{e:g}'] else ''}" for e in spec.etas) + " |")
     if chosen:
         upper = 3.0 / curve.fault_free_hours
-        lines += ["", f"Chosen threshold for the monitor: **warn_eta = {th:g}** (smallest with no false alarm there "
-                  f"and at every larger threshold, and no missed fault of eta >= 0.3; 0 false alarms in "
-                  f"{curve.fault_free_hours:.2f} h bounds the rate below {upper:.1f}/h at 95 % confidence)."]
+        lines += ["", f"Chosen threshold for the monitor ({spec.detector.evidence} rule): **warn_eta = {th:g}**, the "
+                  "middle of the widest run of grid thresholds with no false alarm and no missed fault of "
+                  f"eta >= 0.3; 0 false alarms in {curve.fault_free_hours:.2f} h bounds its rate below "
+                  f"{upper:.1f}/h at 95 % confidence."]
     else:
-        lines += ["", "No threshold on the grid meets the rule (no false alarm, no missed fault of eta >= 0.3)."]
+        lines += ["", "No threshold on the grid is both quiet and sharp (no false alarm, no missed fault of "
+                  "eta >= 0.3)."]
     return "\n".join(lines)
 
 
@@ -134,7 +151,7 @@ def plot(spec: StatsSpec, curve: Curve, th: float, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), constrained_layout=True)
-    styles = {"monitor": "o-", "monitor_rls": "s--", "monitor_agree": "d-.", "controller": "^:"}
+    styles = {"monitor": "o-", "monitor_rls": "s--", "monitor_max": "d-.", "controller": "^:"}
     eta_big = [e for e in spec.etas if e >= 0.3]
     for kind in DETECTORS:
         rows = [r for r in curve.rows if r["detector"] == kind]

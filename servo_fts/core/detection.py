@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The fault decision of `eta_monitor`: evidence rules, thresholds, confirmation, hysteresis, staleness.
 
 Pure logic (no ROS, no clock of its own): the caller feeds evidence with two times,
@@ -43,7 +57,7 @@ EVIDENCE = ("max", "rls", "controller", "agree")
 class DetectorConfig:
     """Every threshold and time of the decision; units and ranges in `SPECS`."""
 
-    warn_eta: float = 0.2
+    warn_eta: float = 0.15  # chosen from the statistics in docs/detection.md
     error_eta: float = 0.6
     clear_ratio: float = 0.5
     confirm_time: float = 0.2
@@ -51,7 +65,7 @@ class DetectorConfig:
     disagree_time: float = 1.0
     stale_after: float = 0.5
     arm_time: float = 1.0
-    evidence: str = "max"
+    evidence: str = "agree"
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Fault-detection statistics: false alarms per hour, detection delay against eta, missed detections.
 
 Offline, on the batch simulator (servo_fts.core.batch: the same plant, laws, faults and
@@ -8,15 +22,18 @@ measurement chain as `simulate`), feeding the very classes eta_monitor runs: the
 Two sets of closed-loop runs of one law (default ADFTSMC-2, the retuned gains, 1 kHz):
 * fault free: `ff_runs` runs of `ff_duration` s from rest, each with a set-point step
   (initial and final set point drawn in `setpoints`, at a time drawn in the middle third of the
-  run), its own tacho-noise seed and noise level (drawn in `noise_rpm`);
+  run), its own tacho-noise seed and noise level (drawn in `noise_rpm`), and a plant whose d_k
+  and K_t differ from the model's by up to `plant_spread` (the model error identification
+  leaves; each 5 % shifts the RLS estimate by ~0.045);
 * faulty: for each eta in `etas`, `runs_per_eta` runs at a set point drawn in `setpoints`, a
-  magnet fault of degree eta switched on at `fault_t` + U(0, 1) s, observed for `after_fault` s.
+  magnet fault of degree eta switched on at `fault_t` + U(0, 1) s, observed for `after_fault` s
+  (noise and plant drawn as above).
   The time before the fault counts as fault-free time too.
 
 Detectors, each over a grid of `thresholds` (its warn_eta; error_eta is not part of detection):
-* "monitor": eta_monitor's shipped evidence rule (`DetectorConfig.evidence`, default "max");
+* "monitor": eta_monitor's shipped evidence rule (`DetectorConfig.evidence`, default "agree");
 * "monitor_rls": the monitor on its own RLS estimate only;
-* "monitor_agree": the monitor needing both estimates (the smaller of the two) once both exist;
+* "monitor_max": the monitor taking the larger of the two (either estimate can raise the alarm);
 * "controller": the controller's eta_hat alone (valid throughout here: no resets offline).
 A false alarm is a detection (rising edge) in fault-free time after the detector is armed; a
 detection of a fault is the first detection at or after the fault time; a missed detection is a
@@ -36,7 +53,7 @@ import numpy as np
 from servo_fts.core.detection import DetectorConfig, FaultDetector
 from servo_fts.core.rls import RlsEtaEstimator
 
-DETECTORS = ("monitor", "monitor_rls", "monitor_agree", "controller")
+DETECTORS = ("monitor", "monitor_rls", "monitor_max", "controller")
 
 
 @dataclass(frozen=True)
@@ -54,6 +71,7 @@ class StatsSpec:
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     rls_window: int = 20  # samples (eta_monitor's rls.decimation)
     noise_rpm: tuple[float, float] = (2.0, 6.0)  # tacho noise sd drawn per run (default sensor: 2 rpm)
+    plant_spread: float = 0.05  # d_k and K_t of the simulated plant drawn within +-this fraction of the model's
     chunk_runs: int = 64  # runs per batch-simulator chunk
 
     def __post_init__(self) -> None:
@@ -73,6 +91,8 @@ class StatsSpec:
             raise ValueError(f"thresholds: expected values in [0.01, 2], got {self.thresholds!r}")
         if not (0.0 <= self.noise_rpm[0] <= self.noise_rpm[1] <= 100.0):
             raise ValueError(f"noise_rpm: expected 0 <= low <= high <= 100 rpm, got {self.noise_rpm!r}")
+        if not (0.0 <= self.plant_spread <= 0.5):
+            raise ValueError(f"plant_spread: expected a fraction in [0, 0.5], got {self.plant_spread!r}")
         lo, hi = self.setpoints
         if not (0.0 < lo <= hi <= 4000.0):
             raise ValueError(f"setpoints: expected 0 < low <= high <= 4000 rpm, got {self.setpoints!r}")
@@ -133,7 +153,7 @@ def simulate_evidence(spec: StatsSpec, progress: Callable[[int], None] | None = 
     values = {"seed": np.arange(n) + 1000 * spec.seed, "reference.initial": rng.uniform(lo, hi, n),
               "reference.value": rng.uniform(lo, hi, n),
               "reference.t": rng.uniform(spec.ff_duration / 3, 2 * spec.ff_duration / 3, n),
-              "sensor.noise_rpm": rng.uniform(*spec.noise_rpm, n)}
+              "sensor.noise_rpm": rng.uniform(*spec.noise_rpm, n), **_plant_draws(spec, rng, n)}
     res = simulate_batch(BatchSpec(base, n, values, record=record), executor=executor, chunk_runs=spec.chunk_runs)
     dt = base.dt
     for i in range(n):
@@ -154,7 +174,7 @@ def simulate_evidence(spec: StatsSpec, progress: Callable[[int], None] | None = 
     ft = spec.fault_t + rng.uniform(0.0, 1.0, m)
     fvalues = {"seed": np.arange(m) + 1000 * spec.seed + 500_000, "reference.initial": r, "reference.value": r,
                "reference.t": 0.0, "fault.eta": etas, "fault0.eta": 0.0, "fault.t": ft,
-               "sensor.noise_rpm": rng.uniform(*spec.noise_rpm, m)}
+               "sensor.noise_rpm": rng.uniform(*spec.noise_rpm, m), **_plant_draws(spec, rng, m)}
     res = simulate_batch(BatchSpec(fbase, m, fvalues, record=record), executor=executor,
                          chunk_runs=spec.chunk_runs)
     for i in range(m):
@@ -166,6 +186,15 @@ def simulate_evidence(spec: StatsSpec, progress: Callable[[int], None] | None = 
     return out
 
 
+def _plant_draws(spec: StatsSpec, rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
+    """The simulated plant's d_k and K_t per run; the laws and the RLS keep the nominal model (a
+    model error as identification leaves it: these two set the DC gain the RLS inverts)."""
+    from servo_fts.core.plant import PMSParams
+
+    p, s = PMSParams(), spec.plant_spread
+    return {f"plant.{k}": getattr(p, k) * rng.uniform(1.0 - s, 1.0 + s, n) for k in ("d_k", "K_t")}
+
+
 def _plain(sc: Any) -> dict[str, Any]:
     d = sc.to_dict()
     d.pop("reference", None)
@@ -174,7 +203,7 @@ def _plain(sc: Any) -> dict[str, Any]:
 
 
 def detector_config(spec: StatsSpec, kind: str, threshold: float) -> DetectorConfig:
-    evidence = {"monitor": spec.detector.evidence, "monitor_rls": "rls", "monitor_agree": "agree",
+    evidence = {"monitor": spec.detector.evidence, "monitor_rls": "rls", "monitor_max": "max",
                 "controller": "controller"}[kind]
     return replace(spec.detector, warn_eta=threshold, error_eta=max(spec.detector.error_eta, threshold),
                    evidence=evidence)
@@ -254,19 +283,20 @@ def summarise(spec: StatsSpec, evidence: list[Evidence], kinds: tuple[str, ...] 
 
 def choose_threshold(curve: Curve, kind: str = "monitor", max_rate: float = 0.0,
                      detect_eta: float = 0.3) -> dict[str, Any] | None:
-    """The smallest threshold whose false-alarm rate is <= max_rate per hour, at which every larger
-    threshold also is (no lucky dip), and which misses no fault of degree >= detect_eta."""
+    """The shipped threshold: the middle of the widest run of consecutive grid thresholds that are
+    both quiet (false-alarm rate <= max_rate per hour) and sharp (no missed fault of degree >=
+    detect_eta), so that it keeps a margin to both kinds of error (model error moves the
+    estimate, and so both edges, by ~0.045 per 5 % of d_k or K_t). None if no threshold is both."""
     rows = sorted((r for r in curve.rows if r["detector"] == kind), key=lambda r: r["threshold"])
-    ok_from = None
-    for i in range(len(rows) - 1, -1, -1):
-        if rows[i]["false_alarms_per_hour"] <= max_rate:
-            ok_from = i
-        else:
-            break
-    if ok_from is None:
-        return None
-    for r in rows[ok_from:]:
+
+    def good(r: dict[str, Any]) -> bool:
         missed = sum(v for k, v in r.items() if k.startswith("missed_eta") and float(k[10:]) >= detect_eta)
-        if missed == 0:
-            return r
-    return None
+        return r["false_alarms_per_hour"] <= max_rate and missed == 0
+
+    best: list[dict[str, Any]] = []
+    run: list[dict[str, Any]] = []
+    for r in rows:
+        run = [*run, r] if good(r) else []
+        if len(run) > len(best):
+            best = run
+    return best[len(best) // 2] if best else None
