@@ -179,6 +179,20 @@ def test_every_params_file_exists_and_is_installed(tmp_path):
                     f"{path}: no '{spec.name}: ros__parameters' section for node {spec.name}"
 
 
+def test_every_shipped_params_file_is_used_by_a_launch_file_or_is_a_gain_set(tmp_path):
+    from servo_fts.core.gainsets import GAIN_SETS
+
+    used = {Path(p).name for s in _every_variant(tmp_path) for n in s.nodes for p in n.params_files}
+    gain_files = {f"gains_{g}.yaml" for g in GAIN_SETS}
+    params_files = []
+    for f in sorted((ROOT / "config").glob("*.yaml")):
+        doc = yaml.safe_load(f.read_text())
+        if isinstance(doc, dict) and any(isinstance(v, dict) and "ros__parameters" in v for v in doc.values()):
+            params_files.append(f.name)
+            assert f.name in used | gain_files, f"{f.name}: a params file no launch file or gain set uses"
+    assert {"driver.yaml", "eta_monitor.yaml", "analyzers.yaml"} <= set(params_files)
+
+
 def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k, v in d.items():
