@@ -25,8 +25,6 @@ settings; the ament pep257 convention with the summary on the first line). Mecha
 * D400 / D415  a period after a one-line summary that ends in a word, a bracket or a quote;
 * W391  blank lines at the end of a file;
 * E303  the extra blank line flake8 points at;
-* E402  ``# noqa: E402`` on imports that must follow ``matplotlib.use(...)`` or a ``sys.path`` edit
-  (ruff allows those, pycodestyle does not);
 * with --d401: function summaries starting with The / A / An / What become "Return the / a / an /
   what ..." (the getter phrasing pydocstyle asks for; read the diff).
 
@@ -134,15 +132,11 @@ def fix_docstrings(text: str, d401: bool = False) -> str:
 
 
 def fix_lines(text: str, findings: list[tuple[int, str]]) -> str:
-    """Apply W391, E303 and the allowed E402 fixes at the lines flake8 named (1-based)."""
+    """Apply the W391 and E303 fixes at the lines flake8 named (1-based)."""
     lines = text.splitlines(keepends=True)
     for line, code in sorted(findings, reverse=True):
         i = line - 1
-        if code == "E402" and 0 <= i < len(lines) and "noqa" not in lines[i]:
-            before = "".join(lines[:i])
-            if "matplotlib.use(" in before or "sys.path" in before:
-                lines[i] = lines[i].rstrip("\n") + "  # noqa: E402\n"
-        elif code == "E303" and i > 0 and not lines[i - 1].strip():
+        if code == "E303" and i > 0 and not lines[i - 1].strip():
             del lines[i - 1]
     text = "".join(lines)
     if any(code == "W391" for _, code in findings):

@@ -276,10 +276,8 @@ def test_lint_fix_moves_closing_quotes_adds_periods_and_leaves_two_line_summarie
     assert lf.fix_docstrings(out, d401=True) == out  # a second pass changes nothing
 
 
-def test_lint_fix_marks_only_imports_after_matplotlib_use_or_sys_path():
+def test_lint_fix_drops_trailing_blank_lines_and_an_extra_blank_line():
     lf = _lint_fix()
-    src = "import matplotlib\n\nmatplotlib.use('Agg')\nimport matplotlib.pyplot as plt\n\n\n\n"
-    out = lf.fix_lines(src, [(4, "E402"), (7, "W391")])
-    assert out == "import matplotlib\n\nmatplotlib.use('Agg')\nimport matplotlib.pyplot as plt  # noqa: E402\n"
-    other = "X = 1\nimport os\n"
-    assert lf.fix_lines(other, [(2, "E402")]) == other  # a plain late import is for a person to move
+    src = "def f():\n    x = 1\n\n\n    return x\n\n\n\n"
+    assert lf.fix_lines(src, [(5, "E303"), (8, "W391")]) == "def f():\n    x = 1\n\n    return x\n"
+    assert lf.fix_lines(src, []) == src  # only what flake8 pointed at
