@@ -296,3 +296,24 @@ def test_a_run_incomplete_after_every_attempt_fails_and_is_set_aside(tmp_path: P
     with pytest.raises(BagError, match=r"every one of 3 attempts missed samples.*run\.incomplete"):
         ex.run_launched(spec, tmp_path / "run")
     assert calls == [False, True, True] and not (tmp_path / "run").exists() and (tmp_path / "run.incomplete").is_dir()
+
+
+def test_plan_against_record_with_the_drivers_history() -> None:
+    """/fault_events is transient local: a running driver's history reaches back before t0. The state
+    at t0 is the last message up to then; a planned step must be found within one period."""
+    from servo_fts.experiments.analyze import compare_plan
+    from servo_fts.experiments.spec import spec_from_dict
+
+    sc = spec_from_dict({"law": "pi", "duration": 2.0,
+                         "faults": {"events": [{"t": 1.0, "name": "eta", "value": 0.8}]}}).scenario
+    t0 = 100.0
+    healthy = {"eta": 0.0, "sensor_gain": 1.0, "sensor_stuck": float("nan")}
+    history = [(10.0, {**healthy, "eta": 0.5}), (50.0, healthy)]  # an earlier experiment's fault, undone
+    on_time = [*history, (t0 + 1.0005, {**healthy, "eta": 0.8})]
+    assert compare_plan(sc, on_time, t0, 2.0) == ([pytest.approx(1.0005)], [])
+    times, problems = compare_plan(sc, [*history, (t0 + 1.2, {**healthy, "eta": 0.8})], t0, 2.0)
+    assert times == [pytest.approx(1.2)] and problems == [
+        "fault.eta = 0.8 planned at t = 1.0000 s was applied at t = 1.2000 s"]
+    _, problems = compare_plan(sc, [(10.0, {**healthy, "eta": 0.5})], t0, 2.0)
+    assert problems == ["fault.eta at the start: planned 0, recorded 0.5",
+                        "fault.eta = 0.8 planned at t = 1.0000 s was never applied (not in /fault_events)"]

@@ -166,17 +166,20 @@ def compare_plan(sc: Any, record: list[tuple[float, dict[str, Any]]], t0: float,
     problems, times = [], []
     if not record:
         return [], ["no /fault_events message recorded: the faults in force are unknown"]
-    first = record[0][1]
+    tol = sc.dt * 1.001
+    # The driver's topic keeps its history (transient local): the state at t0 is the last message
+    # stamped up to then, not the first one (which may be from long before this experiment).
+    before = [vals for ts, vals in record if ts - t0 <= 1e-9]
+    first = before[-1] if before else record[0][1]
     for name in FAULT_KEYS:
         want = getattr(sc.faults.initial, name)
         want = math.nan if want is None else float(want)
         if name in first and not _same(first[name], want):
             problems.append(f"fault.{name} at the start: planned {want:g}, recorded {first[name]:g}")
-    tol = sc.dt * 1.001
     for t, name, value in _planned(sc):
         if t >= duration:
             continue
-        hits = [tr - t0 for tr, vals in record[1:] if name in vals and _same(vals[name], value)]
+        hits = [tr - t0 for tr, vals in record if tr - t0 > 1e-9 and name in vals and _same(vals[name], value)]
         near = [h for h in hits if abs(h - t) <= tol]
         if near:
             times.append(near[0])

@@ -45,6 +45,7 @@ from servo_fts.rostools import topics as tps
 
 READY_TIMEOUT = 60.0  # s for nodes to start and be discovered (minutes-long loads on a shared machine)
 DRAIN_S = 0.05  # s recorded after the window
+SERVICE_TIMEOUT = 30.0  # s for a parameter service call on a busy machine (sent ahead: the time is fault.at's)
 STALL_S = 30.0  # s without a new sample: the loop is stuck, not slow
 
 
@@ -211,8 +212,8 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
                     raise BagError(f"node {remote} is not running (no parameter services after {READY_TIMEOUT} s)")
             found = pc.get_all("/driver") or {}
             restore = {k: found[k] for k in fault_params(sc.faults.initial) if k in found}
-            pc.set("/controller", controller_params(sc, with_setpoint=False))
-            pc.set("/driver", fault_params(sc.faults.initial))
+            pc.set("/controller", controller_params(sc, with_setpoint=False), timeout=SERVICE_TIMEOUT)
+            pc.set("/driver", fault_params(sc.faults.initial), timeout=SERVICE_TIMEOUT)
             exp["parameters"] = fetch_parameters(node, ex)
             rec = Recorder(out, topic_list, overwrite=overwrite, experiment=exp)
             rec.start()
@@ -263,7 +264,7 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
                     # A time already reached would be refused as past: then "at the next period".
                     changed = {"fault.at": at if at > before * 1e-9 + sc.dt else 0.0, **changed}
                     prev_fault_t = t_ev
-                    pc.set("/driver", changed)
+                    pc.set("/driver", changed, timeout=SERVICE_TIMEOUT)
                     last = state
                     events["applied"].append({"t": t_ev, "kind": "fault", "values": changed,
                                               "stamp_ns": before, "acked_stamp_ns": rec.last_stamp_ns})
