@@ -225,6 +225,20 @@ def _case_cost_packed(job: tuple[Setting, Any, Case]) -> float:
     return case_cost(*job)
 
 
+def _pool(workers: int, executor: Executor | None) -> tuple[int, Executor | None, bool]:
+    """(workers, the executor to map over, whether it is ours to shut down): the given executor,
+    else a local process pool for more than one worker, else none (run in this process)."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers: must be an integer >= 1, got {workers!r}")
+    if executor is not None:
+        return workers, executor, False
+    if workers == 1:
+        return 1, None, False
+    # fork: the workers inherit the imported modules, so the pool starts in milliseconds.
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    return workers, ProcessPoolExecutor(workers, mp_context=ctx), True
+
+
 class Evaluator(Protocol):
     """Costs of every (gains, case) pair: an array of shape (len(gains_list), len(cases))."""
 
@@ -239,13 +253,7 @@ class ScalarEvaluator:
     name = "scalar"
 
     def __init__(self, workers: int = 2, executor: Executor | None = None):
-        if workers < 1:
-            raise ValueError(f"workers: must be >= 1, got {workers!r}")
-        self.workers = workers
-        self._own = executor is None and workers > 1
-        # fork: the workers inherit the imported modules, so the pool starts in milliseconds.
-        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-        self.executor = executor or (ProcessPoolExecutor(workers, mp_context=ctx) if workers > 1 else None)
+        self.workers, self.executor, self._own = _pool(workers, executor)
 
     def costs(self, setting: Setting, gains_list: Sequence[Any], cases: Sequence[Case]) -> np.ndarray:
         jobs = [(setting, g, c) for g in gains_list for c in cases]
@@ -277,12 +285,7 @@ class BatchEvaluator:
     def __init__(self, workers: int = 2, executor: Executor | None = None):
         from servo_fts.core import batch  # noqa: F401  (fails here, not mid-tuning, if it is missing)
 
-        if workers < 1:
-            raise ValueError(f"workers: must be >= 1, got {workers!r}")
-        self.workers = workers
-        self._own = executor is None and workers > 1
-        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-        self.executor = executor or (ProcessPoolExecutor(workers, mp_context=ctx) if workers > 1 else None)
+        self.workers, self.executor, self._own = _pool(workers, executor)
 
     def costs(self, setting: Setting, gains_list: Sequence[Any], cases: Sequence[Case]) -> np.ndarray:
         from servo_fts.core.batch import BatchSpec, simulate_batch
