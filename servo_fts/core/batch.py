@@ -359,53 +359,115 @@ class _Recorder:
                 self.out[name][:, k - i:k + 1] = buf[:i + 1].T
 
 
-def simulate_chunk(spec: BatchSpec) -> BatchResult:
-    """All runs of `spec` in one vectorised loop, here (what each worker of `simulate_batch` runs)."""
+class _Plant:
+    """The runs' motors: exact ZOH coefficients per run (switched at each run's fault sample),
+    the actuator path and the torque ripple of servo_fts.core.plant, on arrays."""
+
+    def __init__(self, spec: BatchSpec, dt: np.ndarray, u_limit: np.ndarray):
+        self.dt = dt
+        truth = _plant_columns(spec, "plant")
+        self.f0, self.f1, t_fault = _fault_columns(spec)
+        comp = spec.base.faults.initial.component_model
+        c0 = _discretizations(truth, self.f0["eta"], comp, dt)
+        self.c1 = _discretizations(truth, self.f1["eta"], comp, dt)
+        # Fault switch: the first sample at or after t (as simulate), effective if that sample's time is.
+        k_sw = np.ceil(t_fault / dt - 1e-9)
+        k_sw = np.where(k_sw * dt >= t_fault, k_sw, np.inf)
+        self.k_sw = np.where(t_fault <= 0.0, 0.0, k_sw)
+        coeff = np.where((self.k_sw == 0)[:, None], self.c1, c0)
+        self.coeff = [np.array(coeff[:, i]) for i in range(8)]  # a00 a01 a10 a11 b00 b01 b10 b11
+        # The fault fields in force, updated in place at the switch (the sensor and actuator read them).
+        self.faults = {k: np.where(self.k_sw == 0, self.f1[k], self.f0[k]) for k in FAULT_FIELDS}
+        self.fault_view = _ArrayGains(self.faults)
+        self.switch_steps = {int(v) for v in self.k_sw[np.isfinite(self.k_sw) & (self.k_sw > 0)].tolist()}
+        self.params = _ArrayParams(truth)
+        self.has_ripple = bool(np.any(truth["ripple_torque"] != 0.0))
+        # A healthy actuator without dead zone, within its range, passes u through unchanged.
+        self.plain_actuator = (self.everywhere("actuator_effectiveness", 1.0)
+                               and bool(np.all(truth["dead_zone"] == 0.0)) and bool(np.all(truth["u_max"] >= u_limit)))
+        n = len(dt)
+        self.omega, self.current, self.t = np.zeros(n), np.zeros(n), np.zeros(n)
+
+    def everywhere(self, name: str, value: float) -> bool:
+        """Whether fault field `name` is `value` in every run, before and after the switch."""
+        return bool(np.all(self.f0[name] == value) and np.all(self.f1[name] == value))
+
+    def switch_faults(self, k: int) -> None:
+        if k not in self.switch_steps:
+            return
+        sw = self.k_sw == k
+        for i, arr in enumerate(self.coeff):
+            arr[sw] = self.c1[sw, i]
+        for name, arr in self.faults.items():
+            arr[sw] = self.f1[name][sw]
+
+    @property
+    def speed_rpm(self) -> np.ndarray:
+        return self.omega * RPM_PER_RAD_S
+
+    def step(self, u_cmd: np.ndarray) -> np.ndarray:
+        """PMSPlant.step on every run; returns the applied voltage."""
+        a00, a01, a10, a11, b00, b01, b10, b11 = self.coeff
+        ua = u_cmd if self.plain_actuator else actuator_output(u_cmd, self.params, self.fault_view, ARRAY)
+        tau = disturbance_torque(self.params, self.t, ARRAY) if self.has_ripple else 0.0
+        w, i = self.omega, self.current
+        self.omega = a00 * w + a01 * i + b00 * ua + b01 * tau
+        self.current = a10 * w + a11 * i + b10 * ua + b11 * tau
+        self.t = self.t + self.dt
+        return ua
+
+
+class _Sensor:
+    """SpeedSensor on every run: sensor fault, the run's noise stream, quantisation, the low-pass."""
+
+    def __init__(self, spec: BatchSpec, dt: np.ndarray, n: int, plant: _Plant):
+        sc = spec.base
+        sigma = spec.column("sensor.noise_rpm", sc.sensor.noise_rpm)
+        w_f = spec.column("sensor.filter_rad_s", sc.sensor.filter_rad_s)
+        # The exact low-pass factor per run, with math.exp as SpeedSensor computes it.
+        self.alpha = np.array([1.0 - math.exp(-w * h) if w > 0 else 1.0
+                               for w, h in zip(w_f.tolist(), dt.tolist(), strict=True)])
+        self.noise = _noise(spec.column("seed", sc.seed), sigma, n)
+        self.n = n
+        self.quantum = spec.column("quantum_rpm", 0.0)
+        self.quantise = bool(np.any(self.quantum > 0.0))
+        self.q_safe = np.where(self.quantum > 0.0, self.quantum, 1.0)
+        self.faults = plant.faults
+        self.stuck_any = not (np.all(np.isnan(plant.f0["sensor_stuck"])) and np.all(np.isnan(plant.f1["sensor_stuck"])))
+        self.healthy = plant.everywhere("sensor_gain", 1.0) and plant.everywhere("sensor_bias", 0.0)
+        self.k_noise = np.zeros(len(dt), dtype=np.int64)  # a stuck tacho draws no noise (as SpeedSensor)
+        self.cols = np.arange(len(dt))
+        self.filtered = np.zeros(len(dt))
+        self._rows = self.noise[:, :0].T
+
+    def measure(self, k: int, speed: np.ndarray) -> np.ndarray:
+        f = self.faults
+        if self.stuck_any:
+            stuck = ~np.isnan(f["sensor_stuck"])
+            nk = self.noise[self.cols, np.minimum(self.k_noise, self.n - 1)]
+            raw = np.where(stuck, f["sensor_stuck"], f["sensor_gain"] * speed + f["sensor_bias"] + nk)
+            self.k_noise += ~stuck
+        else:
+            if k % BLOCK == 0:
+                self._rows = np.ascontiguousarray(self.noise[:, k:k + BLOCK].T)
+            nk = self._rows[k % BLOCK]
+            if self.healthy:  # 1 x speed + 0 is speed: the same number, two array operations fewer
+                raw = speed + nk
+            else:
+                raw = f["sensor_gain"] * speed + f["sensor_bias"] + nk
+        if self.quantise:
+            raw = np.where(self.quantum > 0.0, np.round(raw / self.q_safe) * self.q_safe, raw)
+        self.filtered = self.filtered + self.alpha * (raw - self.filtered)
+        return self.filtered
+
+
+def _law(spec: BatchSpec, u_limit: np.ndarray) -> Any:
+    """The base scenario's law, built on the runs' models with their gains, computing on arrays."""
     sc = spec.base
-    N = spec.n_runs
     entry = law_entry(sc.law)
-    rate = spec.rate_hz
-    dt = 1.0 / rate
-    n_run = spec.n_steps
-    n = int(n_run.max())
-    truth = _plant_columns(spec, "plant")
     model_p = _ArrayParams(_plant_columns(spec, "model"))
-    f0, f1, t_fault = _fault_columns(spec)
-    comp = sc.faults.initial.component_model
-    c0 = _discretizations(truth, f0["eta"], comp, dt)
-    c1 = _discretizations(truth, f1["eta"], comp, dt)
-    # Fault switch: the first sample at or after t (as simulate), effective if that sample's time is.
-    k_sw = np.ceil(t_fault / dt - 1e-9)
-    k_sw = np.where(k_sw * dt >= t_fault, k_sw, np.inf)
-    k_sw = np.where(t_fault <= 0.0, 0.0, k_sw)
-    coeff = np.where((k_sw == 0)[:, None], c1, c0)
-    a00, a01, a10, a11, b00, b01, b10, b11 = (np.array(coeff[:, i]) for i in range(8))
-    fcur = {k: np.where(k_sw == 0, f1[k], f0[k]) for k in FAULT_FIELDS}
-    r_init, r_val, r_t = _base_reference(sc)
-    r0 = spec.column("reference.initial", r_init)
-    r1 = spec.column("reference.value", r_val)
-    t_ref = spec.column("reference.t", r_t)
-    steps_ref = bool(np.any(t_ref > 0.0))
-    # Sensor: noise streams, the exact low-pass factor per run (math.exp, as SpeedSensor).
-    sigma = spec.column("sensor.noise_rpm", sc.sensor.noise_rpm)
-    w_f = spec.column("sensor.filter_rad_s", sc.sensor.filter_rad_s)
-    alpha = np.array([1.0 - math.exp(-w * h) if w > 0 else 1.0 for w, h in zip(w_f.tolist(), dt.tolist(),
-                                                                                strict=True)])
-    noise = _noise(spec.column("seed", sc.seed), sigma, n)
-    quantum = spec.column("quantum_rpm", 0.0)
-    quantise = bool(np.any(quantum > 0.0))
-    q_safe = np.where(quantum > 0.0, quantum, 1.0)
-    stuck_any = bool(np.any(~np.isnan(f0["sensor_stuck"])) or np.any(~np.isnan(f1["sensor_stuck"])))
-    k_noise = np.zeros(N, dtype=np.int64)
-    cols = np.arange(N)
-    # Controller: the derivative estimator and the law, on arrays.
-    u_limit = spec.column("u_limit", sc.u_limit)
-    dp = sc.differentiator
-    diff = _ArrayLevant(dp.lipschitz, dt) if dp.kind == "levant" else _ArrayFiltered(dp.bandwidth, dt)
-    gains = _ArrayGains({f.name: getattr(sc.gains, f.name) for f in fields(sc.gains)})
-    for f in fields(sc.gains):
-        if f"gains.{f.name}" in spec.values:
-            setattr(gains, f.name, spec.values[f"gains.{f.name}"])
+    gains = _ArrayGains({f.name: spec.values.get(f"gains.{f.name}", getattr(sc.gains, f.name))
+                         for f in fields(sc.gains)})
     model = ModelCoefficients.from_params(model_p)
     if entry.cls.has_estimator:
         law = entry.cls(model, gains, u_limit, regressor=make_regressor(sc.gains.regressor, model_p))
@@ -413,84 +475,63 @@ def simulate_chunk(spec: BatchSpec) -> BatchResult:
         law = entry.cls(model, gains, u_limit)
     law.ops = ARRAY
     law.reset()
+    return law
+
+
+def simulate_chunk(spec: BatchSpec) -> BatchResult:
+    """All runs of `spec` in one vectorised loop, here (what each worker of `simulate_batch` runs).
+
+    The loop is `simulate`'s: sensor, derivative estimate, law, output limit, (delay), plant."""
+    sc = spec.base
+    N = spec.n_runs
+    dt = 1.0 / spec.rate_hz
+    n_run = spec.n_steps
+    n = int(n_run.max())
+    u_limit = spec.column("u_limit", sc.u_limit)
+    plant = _Plant(spec, dt, u_limit)
+    sensor = _Sensor(spec, dt, n, plant)
+    law = _law(spec, u_limit)
+    dp = sc.differentiator
+    diff = _ArrayLevant(dp.lipschitz, dt) if dp.kind == "levant" else _ArrayFiltered(dp.bandwidth, dt)
+    r_init, r_val, r_t = _base_reference(sc)
+    r0 = spec.column("reference.initial", r_init)
+    r1 = spec.column("reference.value", r_val)
+    t_ref = spec.column("reference.t", r_t)
+    steps_ref = bool(np.any(t_ref > 0.0))
     delay = spec.column("delay_samples", 0).astype(np.int64)
     d_max = int(delay.max())
     u_hist = np.zeros((d_max + 1, N))
-    # Plant state.
-    w = np.zeros(N)
-    cur = np.zeros(N)
-    t_plant = np.zeros(N)
-    yf = np.zeros(N)
-    truth_p = _ArrayParams(truth)
-    has_ripple = bool(np.any(truth["ripple_torque"] != 0.0))
-    faults_now = _ArrayGains(fcur)  # the fault fields the actuator reads, updated in place at the switch
-
-    def everywhere(name: str, value: float) -> bool:
-        return bool(np.all(f0[name] == value) and np.all(f1[name] == value))
-
-    healthy_sensor = everywhere("sensor_gain", 1.0) and everywhere("sensor_bias", 0.0)
-    plain_actuator = (everywhere("actuator_effectiveness", 1.0) and bool(np.all(truth["dead_zone"] == 0.0))
-                      and bool(np.all(truth["u_max"] >= u_limit)))
-    switch_steps = {int(v) for v in k_sw[np.isfinite(k_sw) & (k_sw > 0)].tolist()}
+    cols = np.arange(N)
     # Recording: what the metrics need, plus the traces asked for.
-    need = {"y", "u"} | ({"eta_hat"} if entry.cls.has_estimator else set()) | set(spec.record)
-    recorder = _Recorder(sorted(need), N, n)
-    r = r1 if not steps_ref else None
+    has_eta = law.has_estimator
+    recorder = _Recorder(sorted({"y", "u"} | ({"eta_hat"} if has_eta else set()) | set(spec.record)), N, n)
+    r = r1
     for k in range(n):
         t = k * dt
-        if k in switch_steps:
-            sw = k_sw == k
-            for i, arr in enumerate((a00, a01, a10, a11, b00, b01, b10, b11)):
-                arr[sw] = c1[sw, i]
-            for name in FAULT_FIELDS:
-                fcur[name][sw] = f1[name][sw]
+        plant.switch_faults(k)
         if steps_ref:
             r = np.where(t >= t_ref, r1, r0)
-        speed = w * RPM_PER_RAD_S
-        if stuck_any:
-            stuck = ~np.isnan(fcur["sensor_stuck"])
-            raw = fcur["sensor_gain"] * speed + fcur["sensor_bias"] + noise[cols, np.minimum(k_noise, n - 1)]
-            raw = np.where(stuck, fcur["sensor_stuck"], raw)
-            k_noise += ~stuck
-        else:
-            if k % BLOCK == 0:
-                noise_rows = np.ascontiguousarray(noise[:, k:k + BLOCK].T)
-            nk = noise_rows[k % BLOCK]
-            if healthy_sensor:  # 1 x speed + 0 is speed: the same number, two array operations fewer
-                raw = speed + nk
-            else:
-                raw = fcur["sensor_gain"] * speed + fcur["sensor_bias"] + nk
-        if quantise:
-            raw = np.where(quantum > 0.0, np.round(raw / q_safe) * q_safe, raw)
-        yf = yf + alpha * (raw - yf)
-        y = yf
+        speed = plant.speed_rpm
+        y = sensor.measure(k, speed)
         x2 = diff.update(y)
         out = law.step(y, x2, r, dt)
         u = np.minimum(np.maximum(out.u, -u_limit), u_limit)
-        u = np.where(np.isfinite(u), u, 0.0)
+        u = np.where(np.isfinite(u), u, 0.0)  # as SpeedController: a non-finite output becomes 0 V
         if d_max:
             u_hist[k % (d_max + 1)] = u
-            u_cmd = u_hist[(k - delay) % (d_max + 1), cols]
-            u_cmd = np.where(k >= delay, u_cmd, 0.0)
+            u_cmd = np.where(k >= delay, u_hist[(k - delay) % (d_max + 1), cols], 0.0)
         else:
             u_cmd = u
-        # A healthy actuator without dead zone, within its range, passes u through unchanged.
-        ua = u_cmd if plain_actuator else actuator_output(u_cmd, truth_p, faults_now, ARRAY)
-        tau = disturbance_torque(truth_p, t_plant, ARRAY) if has_ripple else 0.0
-        w_next = a00 * w + a01 * cur + b00 * ua + b01 * tau
-        cur = a10 * w + a11 * cur + b10 * ua + b11 * tau
-        w = w_next
-        t_plant = t_plant + dt
-        values = {"t": t, "r": r, "y": y, "speed": speed, "u": u, "u_applied": ua, "s": out.s, "s_dot": out.s_dot,
-                  "u_eq": out.u_eq, "u_sw": out.u_sw, "eta_hat": out.eta_hat, "eta": fcur["eta"], "x2": x2}
-        recorder.put(k, values)
+        ua = plant.step(u_cmd)
+        recorder.put(k, {"t": t, "r": r, "y": y, "speed": speed, "u": u, "u_applied": ua, "s": out.s,
+                         "s_dot": out.s_dot, "u_eq": out.u_eq, "u_sw": out.u_sw, "eta_hat": out.eta_hat,
+                         "eta": plant.faults["eta"], "x2": x2})
     rec = recorder.out
     if np.any(n_run < n):  # nan after each run's own last sample
         for arr in rec.values():
             arr[np.arange(n)[None, :] >= n_run[:, None]] = np.nan
-    metrics = _metrics(spec, rec, dt, n_run, r0, r1, t_ref, f0, f1, k_sw, u_limit, entry.cls.has_estimator)
-    traces = {name: rec[name] for name in spec.record}
-    return BatchResult(spec, metrics, traces)
+    metrics = _metrics(spec, rec, dt, n_run, r0, r1, t_ref, plant.f0, plant.f1, plant.k_sw, u_limit, has_eta)
+    return BatchResult(spec, metrics, {name: rec[name] for name in spec.record})
 
 
 def _first_at_or_after(t: np.ndarray, dt: np.ndarray) -> np.ndarray:
