@@ -160,6 +160,22 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
     setpoint_pub = None
     try:
         setpoint_pub = node.create_publisher(Float64, "setpoint_rpm", 10)
+        timeline = _timeline(sc)
+        last = fault_params(sc.faults.initial)
+        presend: set[int] = set()
+
+        def send_fault(t_ev: float, last: dict[str, Any], t0_ns: int) -> dict[str, Any]:
+            """Send the faults of time t_ev ahead, with fault.at on the stamp time base; the new state."""
+            state = fault_params(sc.faults.state_at(t_ev))
+            changed = {n: v for n, v in state.items() if not same_value(v, last[n])}
+            before = rec.last_stamp_ns
+            at = t0_ns * 1e-9 + t_ev
+            # A time already reached would be refused as past: then "at the next period".
+            changed = {"fault.at": at if at > max(before, t0_ns) * 1e-9 + sc.dt else 0.0, **changed}
+            pc.set("/driver", changed, timeout=SERVICE_TIMEOUT)
+            events["applied"].append({"t": t_ev, "kind": "fault", "values": changed,
+                                      "stamp_ns": before, "acked_stamp_ns": rec.last_stamp_ns})
+            return state
         exp = base_experiment(topic_list, {"recorded_by": "servo_fts experiment", "experiment": spec_to_dict(spec),
                                            "launched_nodes": launch})
         if launch:
@@ -196,10 +212,17 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
                 raise BagError(f"no /diagnostics from {sorted(senders - _diag_senders(rec))} "
                                f"within {READY_TIMEOUT} s")
             if spec.lockstep:
-                for remote in ("/driver", "/controller"):
-                    for transition in (CONFIGURE, ACTIVATE):
-                        _change_state(node, ex, remote, transition, launcher.check)
+                for transition in (CONFIGURE, ACTIVATE):
+                    _change_state(node, ex, "/driver", transition, launcher.check)
                 t0_ns = 0
+                # The first fault goes out now, while the loop still waits for the controller: a
+                # lock-step loop can run past its time before a busy machine answers the call.
+                first = next((i for i, ev in enumerate(timeline) if ev[1] == "fault"), None)
+                if first is not None:
+                    last = send_fault(timeline[first][0], last, t0_ns)
+                    presend.add(first)
+                for transition in (CONFIGURE, ACTIVATE):
+                    _change_state(node, ex, "/controller", transition, launcher.check)
             if not wait_until(lambda: rec.js_count > 1, READY_TIMEOUT, check=launcher.check):
                 raise BagError(f"no joint_states within {READY_TIMEOUT} s of starting the driver")
             if not spec.lockstep:
@@ -229,11 +252,9 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
             t0_ns = rec.last_stamp_ns
             events["t0_ns"] = t0_ns
         events["mode"] = "lockstep" if spec.lockstep else "realtime"
-        timeline = _timeline(sc)
         # A little past the window: the answers to its last samples are still on their way.
         end_ns = t0_ns + round((sc.duration + DRAIN_S) * 1e9)
         k = 0
-        last = fault_params(sc.faults.initial)
         prev_fault_t = 0.0  # the next fault is sent (ahead, with fault.at) once the previous one is due
         moved_at, moved_stamp = time.monotonic(), rec.last_stamp_ns
         while True:
@@ -257,17 +278,9 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
                     events["applied"].append({"t": t_ev, "kind": "setpoint", "value": value,
                                               "stamp_ns": rec.last_stamp_ns})
                 else:
-                    state = fault_params(sc.faults.state_at(t_ev))
-                    changed = {n: v for n, v in state.items() if not same_value(v, last[n])}
-                    before = rec.last_stamp_ns
-                    at = t0_ns * 1e-9 + t_ev
-                    # A time already reached would be refused as past: then "at the next period".
-                    changed = {"fault.at": at if at > before * 1e-9 + sc.dt else 0.0, **changed}
                     prev_fault_t = t_ev
-                    pc.set("/driver", changed, timeout=SERVICE_TIMEOUT)
-                    last = state
-                    events["applied"].append({"t": t_ev, "kind": "fault", "values": changed,
-                                              "stamp_ns": before, "acked_stamp_ns": rec.last_stamp_ns})
+                    if k not in presend:
+                        last = send_fault(t_ev, last, t0_ns)
                 k += 1
             if launcher is not None:
                 launcher.check()
