@@ -69,7 +69,8 @@ INJECTED = "fault_injection"  # header.frame_id of every sample this script publ
 SETPOINT = 1000.0  # rpm
 BAND = 100.0  # rpm: "speed stays within BAND of the set point"
 OBSERVE_S = 6.0  # s watched after each injection (a declared stop, then the recovery, must fit in it)
-MIN_SAMPLES = 1000  # driver samples needed in OBSERVE_S to judge "tracking" (a fifth of 1 kHz; fewer: no verdict)
+PUSH_V = 0.5  # V beyond the holding voltage that counts as driving the speed away
+MIN_SAMPLES = 300  # driver samples received in OBSERVE_S needed to judge "tracking" (fewer: no verdict)
 ALL_LAWS = ("adftsmc2", "pid_sosmc", "adftsmc1", "sta", "smc_sat", "smc_sign", "pi")
 GROUPS = ("inputs", "samples", "second_driver", "disk", "sigkill", "bags")
 SOURCE_WORDS = re.compile(r"publisher|source|ambig|duplicate|second|another", re.I)
@@ -252,10 +253,10 @@ def user_error_ok(r: Run, needle: str | None = None) -> tuple[bool, str]:
 class Loop:
     """A sim driver (real time) and a controller at SETPOINT, watched from a client node."""
 
-    def __init__(self, procs: Procs, client: Any, law: str, tag: str = ""):
+    def __init__(self, procs: Procs, client: Any, law: str, tag: str = "", signals: bool = False):
         from diagnostic_msgs.msg import DiagnosticArray
         from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64, Float64MultiArray
+        from std_msgs.msg import Float64MultiArray
 
         self.client, self.law = client, law
         self.driver = procs.start(node_cmd("driver", {"backend": "sim", "lockstep": False}), f"driver{tag}")
@@ -264,6 +265,7 @@ class Loop:
         from servo_fts.nodes.msgs import CONTROL_QOS
 
         self._subs: list[Any] = []
+        self._active = True
 
         def watch(topic: str, msg_type: Any, transform: Callable[[Any], Any], qos: Any = CONTROL_QOS):
             from ros_harness import Recorder
@@ -271,6 +273,8 @@ class Loop:
             rec = Recorder()
 
             def cb(msg: Any) -> None:  # an exception here would end the client's executor: never raise
+                if not self._active:
+                    return
                 try:
                     rec(transform(msg))
                 except Exception:
@@ -279,17 +283,18 @@ class Loop:
             self._subs.append(client.node.create_subscription(msg_type, topic, cb, qos))
             return rec
 
+        # Few 1 kHz subscriptions: a Python client on a loaded machine cannot take many (it then
+        # drops samples, KEEP_LAST). The applied voltage comes with each sample (effort[0]).
         self.js = watch("/joint_states", JointState, _sample)
-        self.u = watch("/applied_voltage", Float64, lambda m: m.data)
         self.diag = watch("/diagnostics", DiagnosticArray, _statuses, 10)
-        self.sig = watch("/controller_signals", Float64MultiArray, _signals)
+        self.sig = watch("/controller_signals", Float64MultiArray, _signals) if signals else None
 
     def close(self) -> None:
-        """Drop this loop's subscriptions (the next loop makes its own)."""
-        for s in self._subs:
-            with contextlib.suppress(Exception):
-                self.client.node.destroy_subscription(s)
-        self._subs.clear()
+        """Stop recording (the next loop makes its own subscriptions).
+
+        The subscriptions stay: destroying one under the client's spinning executor breaks it.
+        """
+        self._active = False
 
     def real_samples(self, since: float) -> list[tuple[float, float | None]]:
         """(speed rpm, applied voltage V or None) of the driver's own samples received since `since`."""
@@ -306,7 +311,7 @@ class Loop:
                 return False
             now = time.monotonic()
             recent = self.real_speeds(now - 0.5)
-            if len(recent) > 100 and max(abs(v - SETPOINT) for v in recent) < 30.0:
+            if len(recent) > 20 and max(abs(v - SETPOINT) for v in recent) < 30.0:
                 return True
             time.sleep(0.1)
         return False
@@ -332,18 +337,26 @@ class Loop:
                         out[(name, lv)] = msg[:100]
         return out
 
-    def observe(self, t0: float, seconds: float) -> dict[str, Any]:
+    def holding_voltage(self) -> float:
+        """Mean applied voltage over the last 0.5 s (settled: what holds the set point)."""
+        us = [u for _, u in self.real_samples(time.monotonic() - 0.5) if u is not None]
+        return sum(us) / len(us) if us else 0.0
+
+    def observe(self, t0: float, seconds: float, u_hold: float = 0.0) -> dict[str, Any]:
         time.sleep(seconds)
         samples = self.real_samples(t0)
         sp = [v for v, _ in samples]
-        us = [u for t, u in self.u.items() if t >= t0]
+        us = [u for _, u in samples if u is not None]
         t_end = t0 + seconds - 0.5
-        last_u = [u for t, u in self.u.items() if t >= t_end]
+        last_u = [u for _, u in self.real_samples(t_end) if u is not None]
         last_sp = self.real_speeds(t_end)
         lvl, texts = self.max_level(t0)
-        # a voltage that pushes the speed further away while it is outside the band: following garbage
-        away = sum(1 for v, u in samples if u is not None and abs(v - SETPOINT) > BAND and u != 0.0
-                   and math.copysign(1.0, u) != math.copysign(1.0, SETPOINT - v))
+        # A voltage that accelerates the speed further away while it is outside the band: following
+        # garbage. Away means beyond the holding voltage (what keeps the set point) in the outward
+        # direction by more than PUSH_V (a recovering loop's overshoot stays within it).
+        # Exactly 0 V is a stop (the motor coasts), never a push.
+        away = sum(1 for v, u in samples if u is not None and u != 0.0 and abs(v - SETPOINT) > BAND
+                   and ((v > SETPOINT and u > u_hold + PUSH_V) or (v < SETPOINT and u < u_hold - PUSH_V)))
         return {"n": len(sp), "max_dev": max((abs(v - SETPOINT) for v in sp), default=math.nan),
                 "min": min(sp, default=math.nan), "max": max(sp, default=math.nan),
                 "u_min": min(us, default=math.nan), "u_max": max(us, default=math.nan),
@@ -468,7 +481,7 @@ def group_samples(laws: list[str], log_dir: Path) -> None:
 
     means = (f"the motor never follows the sample: the real speed stays within {BAND:g} rpm of the {SETPOINT:g} rpm "
              f"set point for {OBSERVE_S:g} s (at least {MIN_SAMPLES} driver samples); or the loop declares a "
-             "problem (WARN/ERROR), no voltage pushes the "
+             "problem (WARN/ERROR), no voltage beyond the holding voltage (+-0.5 V) pushes the "
              f"speed away from the set point while it is outside the band, and after {OBSERVE_S:g} s it is back "
              "within the band or still at 0 V with ERROR")
     client = RosClient(DOMAIN, "fault_injection")
@@ -495,9 +508,10 @@ def group_samples(laws: list[str], log_dir: Path) -> None:
                             loop.close()
                             loop = None
                             continue
+                    u_hold = loop.holding_voltage()
                     t0 = time.monotonic()
                     how = inject(kind, client)
-                    ok, text = held_loop(loop.observe(t0, OBSERVE_S))
+                    ok, text = held_loop(loop.observe(t0, OBSERVE_S, u_hold))
                     record("samples", case, means, "held" if ok else "failed", f"{how}; {text}")
             finally:
                 if loop is not None:
@@ -518,7 +532,7 @@ def group_second_driver(log_dir: Path) -> None:
     client = RosClient(DOMAIN, "fault_injection")
     try:
         with Procs(log_dir) as procs:
-            loop = Loop(procs, client, "adftsmc2")
+            loop = Loop(procs, client, "adftsmc2", signals=True)
             if not loop.settled(40.0):
                 record("second_driver", "second driver on the same domain", means, "failed",
                        "the loop did not reach the set point first")
@@ -1046,7 +1060,10 @@ def write_doc(path: Path, results: list[Result], started: str, load: tuple[float
               "therefore also sees a second source while it exists. The speed judged is the driver's own samples "
               "(the injected ones carry header.frame_id `fault_injection`); the voltage is the driver's applied "
               "voltage (joint_states effort[0]). 'Pushed away' counts samples where the speed was outside the "
-              "band and the applied voltage had the sign that drives it further out.",
+              "band and the applied voltage was beyond the holding voltage (the mean over the settled 0.5 s "
+              "before the injection) by more than 0.5 V in the direction that drives it further out "
+              "(following a bogus sample means the rail, +-2.5 V; the overshoot of a loop resuming after a "
+              "declared stop stays within 0.5 V).",
               "- The live cases run in real time on a machine shared with other sessions: a loop made late by the "
               "load shows up in the measured column (driver/controller 'loop late' statuses) and can decide a "
               "case; the load average at the start is given above.",
