@@ -28,8 +28,10 @@ Phases, one after the other, same machine and DDS settings (own ROS_DOMAIN_ID, L
    process only listens to /diagnostics (1-2 Hz) to check the loop ran: the controller's step
    count over the window gives the achieved control rate;
 3. load: with the first executor, `--busy` extra processes spinning a CPU-bound Python loop;
-   the bench subscribes to joint_states and takes the driver's stamps (its clock at each tick):
-   a period is on time when its interval is <= 1.5 ms; the bare timer under the same load beside.
+   the driver's own period counts (its "servo_fts: driver loop" status: periods, late periods,
+   a period is late when longer than 1.5 ms) over the window; the bare timer under the same load
+   beside, from its own tick times (written at its stop). Self-counted, so a lagging bench
+   process cannot make a loop look late.
 With `--profile DIR`: py-spy (pip install py-spy) samples each node for the window (native
 frames included) and the samples are split into executor / (de)serialisation + DDS / our
 callbacks / diagnostics / BLAS threads / other (`classify`).
@@ -83,10 +85,16 @@ def bare_main(role: str) -> None:
     if role == "pub":
         pub = node.create_publisher(Float64, "bare", 10)
         msg = Float64()
+        ticks: list[float] = []
 
         def tick() -> None:
-            msg.data = time.monotonic()  # the tick time: the bench's on-time check under load
+            msg.data = t = time.monotonic()
+            ticks.append(t)  # its own tick times (CLOCK_MONOTONIC): the on-time check under load
             pub.publish(msg)
+
+        ticks_out = os.environ.get("BENCH_CPU_TICKS")
+        if ticks_out:
+            node.safe_stop = lambda: np.save(ticks_out, np.asarray(ticks))  # runtime.spin calls it at the stop
 
         node.create_timer(PERIOD, tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
     else:
@@ -103,8 +111,12 @@ def busy_main() -> None:
 
 
 # -- processes -----------------------------------------------------------------------------------
+LIVE: list[Procs] = []  # every group started, stopped at the end whatever happened
+
+
 class Procs:
     def __init__(self, env: dict[str, str], log_dir: Path):
+        LIVE.append(self)
         self.env = env
         self.log_dir = log_dir
         self.procs: dict[str, subprocess.Popen] = {}
@@ -171,7 +183,7 @@ def bare_cmd(role: str) -> list[str]:
 
 # -- listening from the bench process ----------------------------------------------------------
 class Listener:
-    """An rclpy node in the bench: /diagnostics always, joint_states / bare stamps when asked."""
+    """An rclpy node in the bench that listens to /diagnostics (a few messages a second)."""
 
     def __init__(self):
         import rclpy
@@ -183,8 +195,6 @@ class Listener:
         self.ex.add_node(self.node)
         self.diag: dict[str, list[tuple[float, dict[str, str], str]]] = collections.defaultdict(list)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
-        self.stamps: list[float] = []
-        self._sub = None
 
     def _on_diag(self, msg) -> None:
         for st in msg.status:
@@ -192,26 +202,6 @@ class Listener:
 
     def spin(self, seconds: float) -> None:
         self.ex.spin_once(timeout_sec=seconds)
-
-    def record(self, topic: str) -> None:
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64
-
-        from servo_fts.nodes.msgs import SIGNAL_QOS
-
-        self.stop_recording()
-        self.stamps = []
-        if topic == "joint_states":
-            self._sub = self.node.create_subscription(
-                JointState, "joint_states",
-                lambda m: self.stamps.append(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9), SIGNAL_QOS)
-        else:
-            self._sub = self.node.create_subscription(Float64, "bare", lambda m: self.stamps.append(m.data), 10)
-
-    def stop_recording(self) -> None:
-        if self._sub is not None:
-            self.node.destroy_subscription(self._sub)
-            self._sub = None
 
     def steps_rate(self, name: str, t0: float, t1: float, key: str = "steps") -> float:
         rows = [(t, v) for t, v, _ in self.diag.get(name, []) if t0 <= t <= t1 and key in v]
@@ -222,6 +212,16 @@ class Listener:
             return (float(vb[key]) - float(va[key])) / (tb - ta)
         except ValueError:
             return float("nan")
+
+    def loop_stats(self, name: str, t0: float, t1: float) -> dict[str, float]:
+        """On-time share and rate from the driver's own period counts (totals) over [t0, t1]."""
+        rows = [(t, v) for t, v, _ in self.diag.get(name, []) if t0 <= t <= t1 and "periods" in v]
+        if len(rows) < 2:
+            return {"on_time": float("nan"), "rate_hz": float("nan")}
+        (ta, va), (tb, vb) = rows[0], rows[-1]
+        periods = float(vb["periods"]) - float(va["periods"])
+        late = float(vb["late_periods"]) - float(va["late_periods"])
+        return {"on_time": 1.0 - late / periods if periods > 0 else float("nan"), "rate_hz": periods / (tb - ta)}
 
     def last_message(self, name: str) -> str:
         rows = self.diag.get(name, [])
@@ -272,7 +272,9 @@ def classify(stack: str) -> str | None:
 
 
 def profile_node(pid: int, seconds: float, out: Path) -> dict[str, float]:
-    subprocess.run(["py-spy", "record", "-d", str(int(seconds)), "-r", "250", "--native", "-f", "raw",
+    # Native frames need py-spy to pause the process per sample: 100 Hz keeps that small (the
+    # profile runs after the CPU window, so it cannot perturb the figures above it).
+    subprocess.run(["py-spy", "record", "-d", str(int(seconds)), "-r", "100", "--native", "-f", "raw",
                     "-o", str(out), "--pid", str(pid)], check=True, stdout=subprocess.DEVNULL,
                    stderr=subprocess.DEVNULL)
     counts: collections.Counter[str] = collections.Counter()
@@ -350,12 +352,14 @@ def main() -> None:
             loads.append(os.getloadavg()[0])
             rate = lis.steps_rate("servo_fts: controller", t0, t1)
             state = lis.last_message("servo_fts: driver")
-            if args.profile and ex == executors[0]:
-                args.profile.mkdir(parents=True, exist_ok=True)
-                for name in NODES:
-                    prof[name] = profile_node(p.procs[f"{name}_{ex}"].pid, min(args.duration, 10.0),
-                                              args.profile / f"{name}_{ex}.txt")
-            codes = p.stop()
+            try:
+                if args.profile and ex == executors[0]:
+                    args.profile.mkdir(parents=True, exist_ok=True)
+                    for name in NODES:
+                        prof[name] = profile_node(p.procs[f"{name}_{ex}"].pid, min(args.duration, 10.0),
+                                                  args.profile / f"{name}_{ex}.txt")
+            finally:
+                codes = p.stop()
             total = sum(cpu.values())
             per = {name: cpu[f"{name}_{ex}"] for name in NODES}
             rows.append(
@@ -367,8 +371,10 @@ def main() -> None:
             xenv = {"SERVO_FTS_EXECUTOR": ex}
             for what in ("bare", "nodes"):
                 p = Procs(env, log_dir)
+                ticks_file = log_dir / "bench_cpu_bare_ticks.npy"
+                ticks_file.unlink(missing_ok=True)
                 if what == "bare":
-                    p.start("bare_pub_load", bare_cmd("pub"), xenv)
+                    p.start("bare_pub_load", bare_cmd("pub"), {**xenv, "BENCH_CPU_TICKS": str(ticks_file)})
                     p.start("bare_sub_load", bare_cmd("sub"), xenv)
                 else:
                     for name in NODES:
@@ -378,22 +384,28 @@ def main() -> None:
                 for i in range(args.busy):
                     busy.start(f"busy{i}", [sys.executable, __file__, "--busy-role"])
                 _wait(1.0, lis.spin)
-                lis.record("bare" if what == "bare" else "joint_states")
                 t0 = time.monotonic()
                 cpu = measure_cpu(p, 0.0, args.load_duration, lis.spin)
                 t1 = time.monotonic()
-                lis.stop_recording()
                 la = os.getloadavg()[0]
                 loads.append(la)
-                rate = lis.steps_rate("servo_fts: controller", t0, t1) if what == "nodes" else float("nan")
                 busy.stop()
                 p.stop()
-                st = period_stats(lis.stamps)
-                label = "bare rclpy timer (publisher)" if what == "bare" else "driver loop (joint_states stamps)"
+                if what == "bare":
+                    ticks = np.load(ticks_file) if ticks_file.exists() else np.zeros(0)
+                    st = period_stats([float(t) for t in ticks if t0 <= t <= t1])
+                    rate = float("nan")
+                    label = "bare rclpy timer (its own ticks)"
+                else:
+                    st = lis.loop_stats("servo_fts: driver loop", t0, t1)
+                    rate = lis.steps_rate("servo_fts: controller", t0, t1)
+                    label = "driver loop (its own count, /diagnostics)"
                 load_rows.append(
-                    f"| {label} | {args.busy} | {st['on_time']:.2%} | {st['rate_hz']:.1f} Hz | {st['p99_us']:.0f} | "
+                    f"| {label} | {args.busy} | {st['on_time']:.2%} | {st['rate_hz']:.1f} Hz | "
                     f"{sum(cpu.values()):.0%} | {'' if what == 'bare' else f'{rate:.0f} Hz'} | {la:.2f} |")
     finally:
+        for group in LIVE:
+            group.stop()
         lis.node.destroy_node()
         rclpy.try_shutdown()
         lease.release()
@@ -413,8 +425,8 @@ def main() -> None:
     if load_rows:
         lines += ["", f"Under load (executor {executors[0]}; {args.busy} busy process(es); "
                   "on time = interval <= 1.5 ms):",
-                  "", "| loop | busy | on time | achieved rate | p99 interval (us) | CPU of the loop's processes "
-                  "| control rate | load avg |", "|---|---|---|---|---|---|---|---|", *load_rows]
+                  "", "| loop | busy | on time | achieved rate | CPU of the loop's processes "
+                  "| control rate | load avg |", "|---|---|---|---|---|---|---|", *load_rows]
     if prof:
         cats = list(CATEGORIES)
         lines += ["", f"Where the CPU goes (py-spy samples with native frames, executor {executors[0]}):", "",
