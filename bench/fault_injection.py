@@ -525,8 +525,8 @@ def group_samples(laws: list[str], log_dir: Path) -> None:
 def group_second_driver(log_dir: Path) -> None:
     from ros_harness import RosClient
 
-    means = ("within 6 s of a second driver appearing on the domain, /diagnostics reports a new WARN or ERROR "
-             "status naming the extra source (publisher/source/ambiguous/duplicate), and the controller does not "
+    means = ("within 6 s of a second driver publishing joint_states on the domain, /diagnostics reports a new "
+             "WARN or ERROR status naming the extra source (publisher/source/ambiguous/duplicate), and the controller does not "
              "steer on mixed samples: it stops at 0 V, or the speed it uses (controller_signals x1) never jumps by "
              "more than 300 rpm between consecutive samples")
     client = RosClient(DOMAIN, "fault_injection")
@@ -539,9 +539,16 @@ def group_second_driver(log_dir: Path) -> None:
                 return
             lvl_before, _ = loop.max_level(time.monotonic() - 2.0)
             before = loop.alarms(time.monotonic() - 2.0)
-            t0 = time.monotonic()
             second = procs.start(node_cmd("driver", {"backend": "sim", "lockstep": False, "seed": 7}), "driver2")
-            o = loop.observe(t0, 6.0)  # its start-up takes a few seconds
+            deadline = time.monotonic() + 60.0  # its start-up takes a while on a loaded machine
+            while client.node.count_publishers("/joint_states") < 2 and time.monotonic() < deadline:
+                time.sleep(0.1)
+            if client.node.count_publishers("/joint_states") < 2:
+                record("second_driver", "second driver (sim, real time) started on the same domain", means, "failed",
+                       f"the second driver never published joint_states (alive: {second.alive()})")
+                return
+            t0 = time.monotonic()  # from the moment it publishes
+            o = loop.observe(t0, 6.0)
             x1 = [s.get("x1") for t, s in loop.sig.items() if t >= t0 and s.get("x1") is not None]
             jump = max((abs(b - a) for a, b in itertools.pairwise(x1)), default=math.nan)
             new = [f"{k[0]} (level {k[1]}): {m}" for k, m in loop.alarms(t0).items() if k not in before]
