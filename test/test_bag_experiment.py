@@ -292,6 +292,12 @@ def test_a_run_incomplete_after_every_attempt_fails_and_is_set_aside(tmp_path: P
         return ex.RunResult(Path(out), {}, SimpleNamespace(received={"/joint_states": 990, "/controller_signals": 990}))
 
     monkeypatch.setattr(ex, "run_experiment", short_run)
+    from servo_fts.experiments import analyze
+
+    def incomplete(bag):
+        raise BagError(f"{bag}: 10 of the 1000 lock-step samples of the experiment's window are missing")
+
+    monkeypatch.setattr(analyze, "load_run", incomplete)
     spec = spec_from_dict({"law": "pi", "duration": 1.0})
     with pytest.raises(BagError, match=r"every one of 3 attempts missed samples.*run\.incomplete"):
         ex.run_launched(spec, tmp_path / "run")

@@ -323,19 +323,25 @@ def run_launched(spec: ExperimentSpec, out: str | Path, attempts: int = 3, **kw:
     of a lock-step loop (joint_states or controller_signals short of one per sample). When every
     attempt came out incomplete, the last bag is renamed `<out>.incomplete` and BagError raised:
     an incomplete run is never kept under the name of a good one, nor analysed."""
+    from servo_fts.experiments.analyze import load_run
+
     n = spec.scenario.n_steps
     for i in range(attempts):
         res = run_experiment(spec, out, launch=True, **{**kw, "overwrite": kw.get("overwrite", False) or i > 0})
         got = {t: res.stats.received.get(t, 0) for t in ("/joint_states", "/controller_signals")}
-        if all(v >= n for v in got.values()) or not spec.lockstep:
+        if not spec.lockstep:
             return res
-        print(f"experiment: warning: attempt {i + 1} recorded {got} for {n} samples; running it again",
-              file=sys.stderr)
+        try:
+            load_run(res.bag)  # every sample of the window there: what "complete" means for analysis
+            return res
+        except BagError as exc:
+            why = str(exc).split(": ", 1)[-1]
+        print(f"experiment: warning: attempt {i + 1} is incomplete ({why}); running it again", file=sys.stderr)
     bad = Path(out).with_name(Path(out).name + ".incomplete")
     if bad.exists():
         import shutil
 
         shutil.rmtree(bad)
     Path(out).rename(bad)
-    raise BagError(f"{out}: every one of {attempts} attempts missed samples ({got} of {n}); "
+    raise BagError(f"{out}: every one of {attempts} attempts missed samples ({why}; received {got} for {n}); "
                    f"the last recording is kept as {bad} and not evaluated")
