@@ -527,8 +527,8 @@ def group_second_driver(log_dir: Path) -> None:
 
     means = ("within 6 s of a second driver publishing joint_states on the domain, /diagnostics reports a new "
              "WARN or ERROR status naming the extra source (publisher/source/ambiguous/duplicate), and the "
-             "controller does not steer on mixed samples: it stops at 0 V, or the speed it uses (controller_signals x1) never jumps by "
-             "more than 300 rpm between consecutive samples")
+             "controller does not steer on mixed samples: it stops at 0 V, or the speed it uses "
+             "(controller_signals x1) never jumps by more than 300 rpm between consecutive samples")
     client = RosClient(DOMAIN, "fault_injection")
     try:
         with Procs(log_dir) as procs:
