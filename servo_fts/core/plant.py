@@ -160,7 +160,7 @@ class PMSPlant:
         self.dt = dt
         self._cache: dict[tuple, tuple[tuple[float, ...], tuple[float, ...]]] = {}
         self._carry = 0.0  # s, what the 1 us grid has not yet applied of variable steps
-        self.faults = faults or FaultState()
+        self.faults = faults if faults is not None else FaultState()
         self.reset()
 
     def reset(self, omega: float = 0.0, current: float = 0.0, theta: float = 0.0) -> None:

@@ -59,7 +59,7 @@ def simulate(sc: Scenario, model: PMSParams | None = None) -> SimResult:
     sensor = SpeedSensor(sc.sensor, dt, seed=sc.seed)
     ctrl = SpeedController(
         ControllerConfig(sc.law, sc.u_limit, dt, differentiator=sc.differentiator), sc.gains,
-        model or sc.plant,
+        model if model is not None else sc.plant,
     )
     out = {k: np.empty(n) for k in TRACES}
     t_a, r_a, y_a, w_a, u_a, ua_a = out["t"], out["r"], out["y"], out["speed"], out["u"], out["u_applied"]

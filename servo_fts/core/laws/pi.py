@@ -34,7 +34,7 @@ class PI(ControlLaw):
     name = "pi"
 
     def __init__(self, model, gains: PIGains | None = None, u_limit: float = 2.5):
-        self.gains = gains or PIGains()
+        self.gains = gains if gains is not None else PIGains()
         super().__init__(model, u_limit)
 
     def reset(self) -> None:

@@ -41,7 +41,7 @@ class PIDSOSMC(ControlLaw):
     name = "pid_sosmc"
 
     def __init__(self, model, gains: PIDSOSMCGains | None = None, u_limit: float = 2.5):
-        self.gains = gains or PIDSOSMCGains()
+        self.gains = gains if gains is not None else PIDSOSMCGains()
         super().__init__(model, u_limit)
 
     def reset(self) -> None:

@@ -35,7 +35,7 @@ class _TraditionalSMC(ControlLaw):
     use_saturation: bool = False
 
     def __init__(self, model, gains: SMCGains | None = None, u_limit: float = 2.5):
-        self.gains = gains or SMCGains()
+        self.gains = gains if gains is not None else SMCGains()
         super().__init__(model, u_limit)
 
     def reset(self) -> None:

@@ -38,7 +38,7 @@ class SuperTwisting(ControlLaw):
     name = "sta"
 
     def __init__(self, model, gains: STAGains | None = None, u_limit: float = 2.5):
-        self.gains = gains or STAGains()
+        self.gains = gains if gains is not None else STAGains()
         super().__init__(model, u_limit)
 
     def reset(self) -> None:
