@@ -45,6 +45,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PATHS = ["servo_fts", "test", "bench", "launch", "scripts", "setup.py"]
 PEP257_HOUSE_STYLE = ["--add-ignore", "D213", "--add-select", "D212"]
+MAX_LINE = 120  # .flake8 max-line-length, ruff line-length
 _FLAKE8_LINE = re.compile(r"^(?P<path>[^:\s]+):(?P<line>\d+):(?P<col>\d+): (?P<code>[A-Z]+\d+) (?P<msg>.*)$")
 _PEP257_LINE = re.compile(r"^(?P<path>[^:\s]+):(?P<line>\d+) (?P<where>.*?): (?P<code>D\d{3}):? (?P<msg>.*)$")
 _ENDS_OK = re.compile(r"[.?!]$")
@@ -123,11 +124,14 @@ def fix_docstrings(text: str, d401: bool = False) -> str:
             body = last[: -3].rstrip()
             if body.strip():
                 lines[end] = body + "\n" + indent + '"""' + ("\n" if lines[end].endswith("\n") else "")
-        if d401 and isinstance(owner, ast.FunctionDef | ast.AsyncFunctionDef):
+        # D401 (opt-in): not for tests (pydocstyle exempts them: a test's docstring states a fact),
+        # and never past the line length.
+        if d401 and isinstance(owner, ast.FunctionDef | ast.AsyncFunctionDef) and not owner.name.startswith("test"):
             head = lines[start][: doc.col_offset + quote.end()]
             word = lines[start][len(head):].split(" ", 1)[0]
-            if word in _ARTICLES:
-                lines[start] = head + "Return " + _ARTICLES[word] + lines[start][len(head) + len(word):]
+            new = head + "Return " + _ARTICLES.get(word, "") + lines[start][len(head) + len(word):]
+            if word in _ARTICLES and len(new.rstrip("\n")) <= MAX_LINE:
+                lines[start] = new
     return "".join(lines)
 
 

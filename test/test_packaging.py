@@ -266,13 +266,15 @@ def test_lint_fix_moves_closing_quotes_adds_periods_and_leaves_two_line_summarie
     src = ('"""Module summary\n\nBody text."""\n\n\n'
            'def f():\n    """The value of f"""\n    return 1\n\n\n'
            'def g():\n    """A summary that goes on\n    over two lines."""\n    return 2\n\n\n'
-           'def h():\n    """Already fine: a colon ends it:"""\n')
+           'def h():\n    """Already fine: a colon ends it:"""\n\n\n'
+           'def test_x():\n    """A test states a fact."""\n')
     out = lf.fix_docstrings(src, d401=True)
     compile(out, "sample.py", "exec")
     assert out.startswith('"""Module summary.\n\nBody text.\n"""\n')  # D400 + D209
     assert '    """Return the value of f."""\n' in out  # D401 (opt-in) + D400
     assert '    """Return a summary that goes on\n    over two lines.\n    """\n' in out  # no period mid-sentence
     assert '"""Already fine: a colon ends it:"""' in out  # nothing safe to add after ':'
+    assert '    """A test states a fact."""\n' in out  # pydocstyle exempts tests from D401
     assert lf.fix_docstrings(out, d401=True) == out  # a second pass changes nothing
 
 
