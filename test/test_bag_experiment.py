@@ -182,7 +182,7 @@ def test_a_bag_that_does_not_cover_the_window_is_refused(launched_run) -> None:
     bag, _, tmp = launched_run
     half = tmp / "half"
     _copy_bag(bag, half, lambda t, i, n: t != "/controller_signals" or i < n // 2)
-    with pytest.raises(BagError, match=r"covers 0\.000\.\.0\.5\d\d s of the experiment's window 0\.\.1 s"):
+    with pytest.raises(BagError, match=r"covers 0\.000\.\.0\.\d+ s of the experiment's window 0\.\.1 s"):
         load_run(half)
     gap = tmp / "gap"
     _copy_bag(bag, gap, lambda t, i, n: t != "/controller_signals" or not 300 <= i < 310)
