@@ -113,11 +113,12 @@ def test_replay_feeds_a_fresh_eta_monitor(launched_run, tmp_path: Path) -> None:
     procs = []
     try:
         mon = NodeProcess(_py("servo_fts.nodes.eta_monitor"), env, tmp_path / "eta_monitor.log")
-        topics = ["fault_detected", "eta_hat_rls", "eta_hat", "applied_voltage", "joint_states"]
+        # What eta_monitor takes: joint_states (applied voltage in effort) and controller_signals.
+        topics = ["fault_detected", "eta_hat_rls", "controller_signals", "joint_states"]
         rec = NodeProcess(_py("servo_fts.rostools.record", "-o", str(tmp_path / "replayed"), "--no-params",
                               "--topics", *topics), env, tmp_path / "record.log")
         procs += [mon, rec]
-        out = subprocess.run(_py("servo_fts.rostools.replay", str(bag), "--topics", "eta_hat", "applied_voltage",
+        out = subprocess.run(_py("servo_fts.rostools.replay", str(bag), "--topics", "controller_signals",
                                  "joint_states", "--rate", "2", "--wait-for-subscribers", "20",
                                  "--min-subscribers", "2"),  # eta_monitor and the recorder
                              env=env, capture_output=True, text=True, timeout=120)
@@ -129,7 +130,7 @@ def test_replay_feeds_a_fresh_eta_monitor(launched_run, tmp_path: Path) -> None:
             p.stop()
         lease.release()
     with BagReader(bag) as orig, BagReader(tmp_path / "replayed") as r:
-        for t in ("/eta_hat", "/applied_voltage", "/joint_states"):
+        for t in ("/controller_signals", "/joint_states"):
             assert r.topics[t].count == orig.topics[t].count, t  # every replayed message arrived
         detected = decode.boolean(r.scan(["/fault_detected"])["/fault_detected"])
     assert detected.any() and not detected[0]
