@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import argparse
 import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the nodes run (docs/ros.md, "CPU and executor")
 import platform
 import subprocess
 import sys
@@ -52,10 +54,11 @@ def period_stats(ticks: list[float]) -> dict[str, float]:
     return out
 
 
-def spin_for(nodes, seconds: float, context=None) -> None:
-    from rclpy.executors import SingleThreadedExecutor
+def spin_for(nodes, seconds: float) -> None:
+    """Spin on the executor the node executables use (servo_fts.nodes.runtime.make_executor)."""
+    from servo_fts.nodes.runtime import make_executor
 
-    ex = SingleThreadedExecutor(context=context)
+    ex = make_executor()
     for n in nodes:
         ex.add_node(n)
     end = time.monotonic() + seconds
