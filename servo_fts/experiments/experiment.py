@@ -172,7 +172,18 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
             at = t0_ns * 1e-9 + t_ev
             # A time already reached would be refused as past: then "at the next period".
             changed = {"fault.at": at if at > max(before, t0_ns) * 1e-9 + sc.dt else 0.0, **changed}
-            pc.set("/driver", changed, timeout=SERVICE_TIMEOUT)
+            try:
+                pc.set("/driver", changed, timeout=SERVICE_TIMEOUT)
+            except BagError as exc:
+                if "in the past" not in str(exc):
+                    raise
+                # The loop ran past the time while the call was on its way (a busy machine, a fast
+                # lock-step loop): apply it at once; /fault_events records when, and analyze reports
+                # the difference from the plan.
+                print(f"experiment: warning: fault at t = {t_ev:g} s arrived late ({exc}); applied at once",
+                      file=sys.stderr)
+                changed["fault.at"] = 0.0
+                pc.set("/driver", changed, timeout=SERVICE_TIMEOUT)
             events["applied"].append({"t": t_ev, "kind": "fault", "values": changed,
                                       "stamp_ns": before, "acked_stamp_ns": rec.last_stamp_ns})
             return state
