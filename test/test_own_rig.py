@@ -172,16 +172,18 @@ def _lifecycle_activate(h, node: str = "/driver", cycle: bool = False) -> str:
         if now == label:
             req = ChangeState.Request()
             req.transition.id = transition
-            assert call(ChangeState, "change_state", req).success, f"{node} refused transition {transition}"
+            if not call(ChangeState, "change_state", req).success:
+                return f"{state} (activation refused, see the node's log)"
     return state
 
 
 def _experiment(h, out: Path, scenario: dict, gain_set: str | None = None, moved_rpm: float = 600.0) -> Path:
     """`experiment` (the executable) against the running nodes, from rest; returns the bag.
 
-    A run in which the motor did not move (the driver had dropped the link and gone inactive, see
-    `_lifecycle_activate`) is not an experiment of the law: the driver is activated again and the
-    run repeated, at most three times."""
+    A run in which the motor did not move or that does not cover its window (the driver had dropped
+    the link and gone inactive, see `_lifecycle_activate`) is not an experiment of the law: the
+    driver is activated again and the run repeated, at most three times."""
+    from servo_fts.bagfile.errors import BagError
     from servo_fts.experiments.analyze import load_run
 
     spec = out.with_suffix(".yaml")
@@ -196,18 +198,23 @@ def _experiment(h, out: Path, scenario: dict, gain_set: str | None = None, moved
             cmd += ["--gain-set", gain_set]
         p = subprocess.run(cmd, env=h.env, capture_output=True, text=True, timeout=180)
         assert p.returncode == 0, f"experiment failed:\n{p.stderr[-3000:]}\n{h.logs()}"
-        if float(np.nanmax(load_run(out).traces["y"])) > moved_rpm:
-            return out
-        print(f"{out.name}: attempt {attempt + 1}: the motor did not move; activating the driver again")
+        try:
+            if float(np.nanmax(load_run(out).traces["y"])) > moved_rpm:
+                return out
+            why = "the motor did not move"
+        except BagError as exc:  # e.g. the loop stopped before the window's end: not a whole run
+            why = str(exc)
+        print(f"{out.name}: attempt {attempt + 1}: {why}; activating the driver again")
     logs = h.logs()
-    drops = logs.count("leaving active: rig disarmed: link down") + logs.count("leaving active: cannot keep up")
+    drops = sum(1 for line in logs.splitlines()
+                if "leaving active:" in line and ("link down" in line or "cannot keep up" in line))
     if drops >= 3:
         # The driver itself says why: this machine (shared, load average above) could not hold the
         # 1 kHz real-time exchange for the length of a run. That is the machine, not the workflow,
         # whose every step is also tested without ROS above.
         pytest.skip(f"{out.name}: the real-time rig loop could not run on this machine (load average "
                     f"{os.getloadavg()[0]:.1f}): the driver dropped the serial link {drops} times")
-    raise AssertionError(f"{out.name}: the motor did not move in 3 attempts:\n{logs}")
+    raise AssertionError(f"{out.name}: no whole run with the motor moving in 3 attempts:\n{logs}")
 
 
 def _exe(name: str) -> list[str]:
@@ -220,11 +227,11 @@ def _exe(name: str) -> list[str]:
 
 
 def _raised(cmd: list[str]) -> list[str]:
-    """The rig side (bridge and driver) at a raised priority, as a driver on a real rig runs with
-    real-time priority: on a machine shared with other work a 40 ms stall of either drops the
-    serial link (its 30 ms timeout). Unchanged where that is not allowed (not root)."""
-    nice = shutil.which("nice")
-    return ["nice", "-n", "-5", *cmd] if nice and os.geteuid() == 0 else cmd
+    """The emulated bridge at real-time priority (SCHED_FIFO 40, what the driver's executable
+    gives its own threads), as the bridge's firmware on a real rig is: on a machine shared with
+    other work a 40 ms stall of either side drops the serial link (its 30 ms timeout). Unchanged
+    where that is not allowed (not root, no chrt)."""
+    return ["chrt", "-f", "40", *cmd] if shutil.which("chrt") and os.geteuid() == 0 else cmd
 
 
 def _bag_cost(bag: Path) -> float:
@@ -236,7 +243,7 @@ def _bag_cost(bag: Path) -> float:
 
 
 def test_own_rig_through_the_nodes(tmp_path):
-    from ros_harness import NodeProcess, RosHarness, param_args
+    from ros_harness import NodeProcess, RosHarness
 
     link = tmp_path / "rig"
     with RosHarness(tmp_path) as h:
@@ -248,9 +255,7 @@ def test_own_rig_through_the_nodes(tmp_path):
                           h.env, tmp_path / "emulator.log")
         h.procs.append(emu)
         h.client.wait_for(lambda: link.exists(), 20, "the emulator's pty link", procs=[emu])
-        driver = NodeProcess(_raised([*_exe("driver"), "--ros-args", *param_args(
-            {"backend": "serial", "serial.port": str(link), "autostart": True})]), h.env, tmp_path / "driver.log")
-        h.procs.append(driver)
+        h.start("driver", {"backend": "serial", "serial.port": str(link), "autostart": True})
         # 1. The step-response bag: the controller pinned at a 1.5 V output limit below an
         #    unreachable set point is an open-loop 1.5 V step (its supervisor off: that saturation is meant).
         ctrl = h.start("controller", {"controller_type": "pi", "autostart": True, "supervisor.enabled": False})
