@@ -159,6 +159,7 @@ class RosClient:
 
         self.params = ParamClient(self.node)  # the executor thread below does the spinning
         self.error: BaseException | None = None
+        self._closing = False
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
         self._pubs: dict[str, Any] = {}
@@ -171,13 +172,15 @@ class RosClient:
         except ExternalShutdownException:
             pass
         except BaseException as exc:  # a failing callback: kept, and raised in the test's thread
-            self.error = exc
+            if not self._closing:  # (rclpy's shutdown() frees the executor's guard conditions under a
+                self.error = exc  # wait running in this thread: a teardown race, not a node's failure)
 
     def raise_error(self) -> None:
         if self.error is not None:
             raise RuntimeError(f"a callback of the test's ROS client failed: {self.error!r}") from self.error
 
     def close(self) -> None:
+        self._closing = True
         self.executor.shutdown(timeout_sec=2.0)
         self.node.destroy_node()
         self._rclpy.try_shutdown(context=self.context)

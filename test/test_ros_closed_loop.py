@@ -20,7 +20,7 @@ from servo_fts.core.gainsets import load_gain_set
 from servo_fts.core.plant import RPM_PER_RAD_S
 from servo_fts.core.scenario import Reference, Scenario
 from servo_fts.core.simulator import simulate
-from servo_fts.nodes.msgs import ERROR, SIGNAL_QOS, WARN
+from servo_fts.nodes.msgs import ERROR, LOCKSTEP_SIGNAL_QOS, SIGNAL_QOS, WARN
 
 SETPOINT = 1000.0
 MON = "servo_fts: eta_monitor"
@@ -66,7 +66,7 @@ def test_realtime_adftsmc2_reaches_setpoint_and_a_runtime_fault_is_estimated_and
 
 def lockstep_run(h, t_end):
     procs = [h.start("driver", {"lockstep": True}, installed=False)]
-    js = h.client.subscribe("/joint_states", JointState, SIGNAL_QOS)
+    js = h.client.subscribe("/joint_states", JointState, LOCKSTEP_SIGNAL_QOS)  # loses nothing
     # The idle lock-step driver re-publishes its first sample: once we get it, we are matched and
     # will see the run from its start. Only then does the controller (and the exchange) start.
     h.client.wait_for(lambda: len(js) > 0, 30, "the driver's first sample", procs=procs)
@@ -93,7 +93,8 @@ def test_lockstep_reaches_setpoint_is_repeatable_and_matches_the_core_simulator(
     print(f"lock-step: {len(run_a)}/{len(run_b)} samples recorded, {len(common)} common; max |run a - core| "
           f"{max(abs(run_a[k] - sim.y[k]) for k in run_a if k < len(sim.y)):.2e} rpm")
     # Identical runs: the same speed at every common sample.
-    assert all(run_a[k] == run_b[k] for k in common)
+    diff = [(k, run_a[k], run_b[k]) for k in common if run_a[k] != run_b[k]]
+    assert not diff, diff[:5]
     # And the same as the core simulator, sample for sample (float rounding of rad/s <-> rpm only).
     assert all(abs(run_a[k] - sim.y[k]) < 1e-6 for k in run_a if k < len(sim.y))
     late = [run_a[k] for k in run_a if k >= 1000]

@@ -19,7 +19,7 @@ from servo_fts.core.gainsets import load_gain_set
 from servo_fts.core.plant import RPM_PER_RAD_S
 from servo_fts.core.scenario import Reference, Scenario
 from servo_fts.core.simulator import simulate
-from servo_fts.nodes.msgs import ERROR, SIGNAL_QOS
+from servo_fts.nodes.msgs import ERROR, LOCKSTEP_SIGNAL_QOS, SIGNAL_QOS
 
 SETPOINT = 1000.0
 CTRL = "servo_fts: controller"
@@ -31,7 +31,7 @@ def test_a_stalled_sim_time_controller_neither_publishes_0v_nor_double_steps_the
     with RosHarness(tmp_path) as h:
         drv = h.start("driver", {"lockstep": True, "lockstep_republish_s": 0.02, "diagnostics_period_s": 0.1},
                       installed=False)
-        js = h.client.subscribe("/joint_states", JointState, SIGNAL_QOS)
+        js = h.client.subscribe("/joint_states", JointState, LOCKSTEP_SIGNAL_QOS)
         diag = h.client.subscribe("/diagnostics", DiagnosticArray, SIGNAL_QOS)  # deep: the client is busy
         h.client.wait_for(lambda: len(js) > 0, 30, "the driver's first sample", procs=[drv])
         ctrl = h.start("controller", {"controller_type": "pi", "setpoint_rpm": SETPOINT, "use_sim_time": True,
@@ -79,7 +79,7 @@ def test_lockstep_driver_takes_exactly_one_command_per_published_sample(tmp_path
     burst = 5
     with RosHarness(tmp_path) as h:
         drv = h.start("driver", {"lockstep": True, "diagnostics_period_s": 0.1}, installed=False)
-        js = h.client.subscribe("/joint_states", JointState, SIGNAL_QOS)
+        js = h.client.subscribe("/joint_states", JointState, LOCKSTEP_SIGNAL_QOS)
         diag = h.client.subscribe("/diagnostics", DiagnosticArray)
         h.client.wait_for(lambda: len(js) > 0, 30, "the driver's first sample", procs=[drv])
         pub = h.client.node.create_publisher(JointState, "/voltage_command", 10)

@@ -21,7 +21,9 @@ def test_closed_loop_over_the_serial_backend_and_link_loss_is_reported(tmp_path)
                           {**h.env, "PYTHONPATH": str(ROOT)}, tmp_path / "emulator.log")
         h.procs.append(emu)
         h.client.wait_for(lambda: link.exists(), 20, "the emulator's pty link", procs=[emu])
-        procs = [h.start("driver", {"backend": "serial", "serial.port": str(link), "diagnostics_period_s": 0.2}),
+        # autostart is false for serial: asked for explicitly here, as a user starting a run would.
+        procs = [h.start("driver", {"backend": "serial", "serial.port": str(link), "diagnostics_period_s": 0.2,
+                                    "autostart": True}),
                  h.start("controller", {"controller_type": "pi", "setpoint_rpm": SETPOINT})]
         js = h.client.subscribe("/joint_states", JointState)
         diag = h.client.subscribe("/diagnostics", DiagnosticArray)

@@ -240,8 +240,9 @@ class ControllerNode(ManagedNode):
         self._prev_driven: float | None = None
 
         self.pub_u = self.create_publisher(JointState, "voltage_command", msgs.CONTROL_QOS)
-        self.pub_eta = self.create_publisher(Float64, "eta_hat", msgs.SIGNAL_QOS)
-        self.pub_sig = self.create_publisher(Float64MultiArray, "controller_signals", msgs.SIGNAL_QOS)
+        qos = msgs.signal_qos(self._sim_time())  # sim time: a lock-step driver
+        self.pub_eta = self.create_publisher(Float64, "eta_hat", qos)
+        self.pub_sig = self.create_publisher(Float64MultiArray, "controller_signals", qos)
         self._u_msg = msgs.command_msg()
         self._eta_msg = Float64()
         self._sig_msg = msgs.new_signals_msg()
@@ -427,6 +428,8 @@ class ControllerNode(ManagedNode):
                 self._last_stamp, self._last_t = st, t
                 return
         dt = None if self._last_t is None else t - self._last_t
+        if dt is not None and abs(dt - self.dt) < 1e-9:
+            dt = None  # the nominal period (stamps are whole nanoseconds): the exact lock-step path
         self._last_stamp, self._last_t = st, t
         if math.isfinite(y) and not self._plausible(t, y):
             self.c["implausible"] += 1

@@ -238,8 +238,8 @@ class DriverNode(ManagedNode):
         self._js.effort = [0.0]
         self._u_msg = Float64()
         self._clock_msg = Clock()
-        self.pub_js = self.create_publisher(JointState, "joint_states", msgs.SIGNAL_QOS)
-        self.pub_u = self.create_publisher(Float64, "applied_voltage", msgs.SIGNAL_QOS)
+        self.pub_js = self.create_publisher(JointState, "joint_states", msgs.signal_qos(self.lockstep))
+        self.pub_u = self.create_publisher(Float64, "applied_voltage", msgs.signal_qos(self.lockstep))
         self.pub_faults = self.create_publisher(msgs.DiagnosticArray, "fault_events", msgs.EVENT_QOS)
         self.pub_diag = self.create_publisher(msgs.DiagnosticArray, "/diagnostics", 10)
         self.pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lockstep else None
@@ -374,13 +374,13 @@ class DriverNode(ManagedNode):
         be = self.backend
         if be is None:
             return
-        if self.is_sim:
+        if not self.is_sim:
+            be.estop()
+        elif not self.lockstep:  # (a lock-step plant moves only on an answered sample)
             sample = be.step(0.0, None)
             self._last_sample = sample
             self._publish(sample)
             self.pub_u.wait_for_all_acked(Duration(seconds=0.5))  # the last word reaches the recorder
-        else:
-            be.estop()
         be.close()
         self.backend = None
 
@@ -532,7 +532,7 @@ class DriverNode(ManagedNode):
         else:
             self._step(u, elapsed)
         if self.active and not self.is_sim and not getattr(be, "armed_wanted", True):
-            self._leave_active(f"rig disarmed: {be.disarm_reason}")
+            self._leave_active(f"serial link lost or rig disarmed: {be.disarm_reason}")
 
     def _step(self, u: float, dt: float | None) -> None:
         be = self.backend

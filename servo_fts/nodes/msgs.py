@@ -26,6 +26,14 @@ SIGNAL_LABEL = ",".join(SIGNAL_FIELDS)
 CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # Per-sample signals for recording: reliable and deep, so a recorder that lags a little loses nothing.
 SIGNAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+# Lock-step runs as fast as its slowest link, so a recorder can fall far behind: writers and the
+# readers that must lose nothing keep 10 s of samples at 1 kHz. (KEEP_ALL was measured to fail
+# publish() -- "cannot publish data" -- once a stalled reader filled the writer's resource limits.)
+LOCKSTEP_SIGNAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def signal_qos(lockstep: bool) -> QoSProfile:
+    return LOCKSTEP_SIGNAL_QOS if lockstep else SIGNAL_QOS
 # Events a late joiner (a recorder, an analysis) must still get: transient local.
 EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
