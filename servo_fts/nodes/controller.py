@@ -57,7 +57,6 @@ from servo_fts.core.supervisor import Mode, SupervisedController, SupervisorPara
 from servo_fts.core.timing import AgeStats, LoopTiming, TimingParams
 from servo_fts.nodes import msgs
 from servo_fts.nodes.params import ManagedNode, declare, declare_dataclass, descriptor, finite
-from servo_fts.nodes.rt import set_realtime
 from servo_fts.nodes.runtime import PASS_THROUGH, run_node
 
 U_LIMIT_MAX = 2.5  # V, the PMS input range
@@ -196,11 +195,7 @@ class ControllerNode(ManagedNode):
                                      extra_doc={"regressor": "one of physical, literal",
                                                 "projection": "keep eta_hat in [0, 1]"})
             v.update({f"{law}.{k}": x for k, x in vals.items()})
-        self.rt_priority = declare(self, "rt_priority", 40, descriptor(
-            "SCHED_FIFO priority of the loop's threads, 1-98; 0 = the normal scheduler (needs CAP_SYS_NICE, "
-            "else the normal scheduler is used and said so)", ParameterType.PARAMETER_INTEGER, read_only=True))
-        if not isinstance(self.rt_priority, int) or not 0 <= self.rt_priority <= 98:
-            raise ValueError(f"rt_priority: must be an integer in [0, 98], got {self.rt_priority!r}")
+        self.declare_rt_priority()
         if not isinstance(self.reacquire, int) or not 1 <= self.reacquire <= 10000:
             raise ValueError(f"reacquire_samples: must be an integer in [1, 10000], got {self.reacquire!r}")
 
@@ -253,7 +248,6 @@ class ControllerNode(ManagedNode):
         self.create_timer(0.01, self._watchdog, clock=steady)
         self.create_timer(v["diagnostics_period_s"], self._publish_diagnostics, clock=steady)
         self.get_logger().info(f"controller: {self.config.law} (gain set {v['gain_set']}) at {v['rate_hz']:g} Hz")
-        self.scheduler = "SCHED_OTHER (not set: in-process use)"
         if self.autostart:
             self.trigger_configure()
             self.trigger_activate()
@@ -288,17 +282,6 @@ class ControllerNode(ManagedNode):
     def on_cleanup(self, state: State) -> TransitionCallbackReturn:
         self.lifecycle = "unconfigured"
         return SUCCESS
-
-    def on_shutdown(self, state: State) -> TransitionCallbackReturn:
-        self.safe_stop()
-        self.lifecycle = "finalized"
-        return SUCCESS
-
-    def apply_realtime(self) -> None:
-        """The executable's process only (runtime.run_node): SCHED_FIFO for its threads (servo_fts.nodes.rt)."""
-        self.scheduler = set_realtime(self.rt_priority)
-        if self.rt_priority and not self.scheduler.startswith("SCHED_FIFO"):
-            self.get_logger().warning(f"scheduler: {self.scheduler}")
 
     def safe_stop(self) -> None:
         """Process exit: the last command is 0 V (the driver's own stop and timeout back it up)."""

@@ -64,7 +64,6 @@ from servo_fts.core.plant import PMSParams, SensorParams
 from servo_fts.core.timing import LoopTiming, TimingParams
 from servo_fts.nodes import msgs
 from servo_fts.nodes.params import ManagedNode, declare, declare_dataclass, descriptor, field_descriptors
-from servo_fts.nodes.rt import set_realtime
 from servo_fts.nodes.runtime import PASS_THROUGH, run_node
 
 BACKENDS = ("sim", "serial")
@@ -193,11 +192,7 @@ class DriverNode(ManagedNode):
         v["fault.at"] = declare(self, "fault.at", 0.0, descriptor(
             "apply the fault.* values set with it at this time on the joint_states stamp time base (sim time "
             "in lock-step, ROS time in real time); 0 = next period [s]", P.PARAMETER_DOUBLE))
-        self.rt_priority = declare(self, "rt_priority", 40, descriptor(
-            "SCHED_FIFO priority of the loop's threads, 1-98; 0 = the normal scheduler (needs CAP_SYS_NICE, "
-            "else the normal scheduler is used and said so)", ParameterType.PARAMETER_INTEGER, read_only=True))
-        if not isinstance(self.rt_priority, int) or not 0 <= self.rt_priority <= 98:
-            raise ValueError(f"rt_priority: must be an integer in [0, 98], got {self.rt_priority!r}")
+        self.declare_rt_priority()
         self.params = v
         self.timing_params = TimingParams(**{k: float(x) for k, x in timing.items()})
         self.faults = faults_from(v)  # raises naming the field
@@ -252,7 +247,6 @@ class DriverNode(ManagedNode):
         self.get_logger().info(
             f"driver: backend={v['backend']} {'lock-step' if self.lockstep else 'real-time'} at {v['rate_hz']:g} Hz, "
             f"autostart={v['autostart']}")
-        self.scheduler = "SCHED_OTHER (not set: in-process use)"
         if v["autostart"]:
             self.trigger_configure()
             if self.lifecycle == "inactive":
@@ -322,11 +316,6 @@ class DriverNode(ManagedNode):
         self.lifecycle = "unconfigured"
         return SUCCESS
 
-    def on_shutdown(self, state: State) -> TransitionCallbackReturn:
-        self.safe_stop()
-        self.lifecycle = "finalized"
-        return SUCCESS
-
     def on_error(self, state: State) -> TransitionCallbackReturn:
         self.get_logger().error("error processing: 0 V, e-stop")
         self.safe_stop()
@@ -359,12 +348,6 @@ class DriverNode(ManagedNode):
         if self.lifecycle == "active":
             self.trigger_deactivate()
         self._publish_diagnostics()
-
-    def apply_realtime(self) -> None:
-        """The executable's process only (runtime.run_node): SCHED_FIFO for its threads (servo_fts.nodes.rt)."""
-        self.scheduler = set_realtime(self.rt_priority)
-        if self.rt_priority and not self.scheduler.startswith("SCHED_FIFO"):
-            self.get_logger().warning(f"scheduler: {self.scheduler}")
 
     def safe_stop(self) -> None:
         """Process exit (SIGINT/SIGTERM) and shutdown: 0 V at the motor first, e-stop the rig, close."""

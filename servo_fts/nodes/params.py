@@ -14,7 +14,7 @@ from dataclasses import MISSING, fields
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult
-from rclpy.lifecycle import LifecycleNode
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -63,7 +63,37 @@ class NamedRefusalNode(NamedRefusalMixin, Node):
 
 
 class ManagedNode(NamedRefusalMixin, LifecycleNode):
-    """A lifecycle (managed) node with the shared parameter handling."""
+    """A lifecycle (managed) node with the shared parameter handling, real-time scheduling and shutdown.
+
+    Subclasses implement `safe_stop()` (the motor at 0 V) and keep `lifecycle` (the state's name).
+    """
+
+    lifecycle = "unconfigured"
+    scheduler = "SCHED_OTHER (not set: in-process use)"
+
+    def declare_rt_priority(self) -> int:
+        self.rt_priority = declare(self, "rt_priority", 40, descriptor(
+            "SCHED_FIFO priority of the loop's threads, 1-98; 0 = the normal scheduler (needs CAP_SYS_NICE, "
+            "else the normal scheduler is used and said so)", ParameterType.PARAMETER_INTEGER, read_only=True))
+        if not isinstance(self.rt_priority, int) or not 0 <= self.rt_priority <= 98:
+            raise ValueError(f"rt_priority: must be an integer in [0, 98], got {self.rt_priority!r}")
+        return self.rt_priority
+
+    def apply_realtime(self) -> None:
+        """The executable's process only (runtime.run_node): SCHED_FIFO for its threads (servo_fts.nodes.rt)."""
+        from servo_fts.nodes.rt import set_realtime
+
+        self.scheduler = set_realtime(self.rt_priority)
+        if self.rt_priority and not self.scheduler.startswith("SCHED_FIFO"):
+            self.get_logger().warning(f"scheduler: {self.scheduler}")
+
+    def safe_stop(self) -> None:
+        raise NotImplementedError
+
+    def on_shutdown(self, state):
+        self.safe_stop()
+        self.lifecycle = "finalized"
+        return TransitionCallbackReturn.SUCCESS
 
 
 def descriptor(description: str, ptype: int, low: float | None = None, high: float | None = None,
