@@ -213,6 +213,25 @@ class Listener:
         except ValueError:
             return float("nan")
 
+    def wait_status(self, name: str, procs: Procs, timeout: float = 120.0) -> None:
+        """Until a status called `name` arrives after now (the nodes are up): on a loaded machine
+        importing scipy alone can take longer than any fixed warm-up."""
+        t0 = time.monotonic()
+        while not any(t >= t0 for t, _, _ in self.diag.get(name, [])):
+            procs.check_alive()
+            if time.monotonic() - t0 > timeout:
+                raise RuntimeError(f"no {name!r} status within {timeout:g} s")
+            self.spin(0.1)
+
+    def wait_bare(self, procs: Procs, timeout: float = 120.0) -> None:
+        """Until the bare publisher and subscriber are both on the graph (then the warm-up)."""
+        t0 = time.monotonic()
+        while self.node.count_publishers("/bare") < 1 or self.node.count_subscribers("/bare") < 1:
+            procs.check_alive()
+            if time.monotonic() - t0 > timeout:
+                raise RuntimeError(f"the bare pair did not come up within {timeout:g} s")
+            self.spin(0.1)
+
     def loop_stats(self, name: str, t0: float, t1: float) -> dict[str, float]:
         """On-time share and rate from the driver's own period counts (totals) over [t0, t1]."""
         rows = [(t, v) for t, v, _ in self.diag.get(name, []) if t0 <= t <= t1 and "periods" in v]
@@ -338,6 +357,7 @@ def main() -> None:
             p = Procs(env, log_dir)
             p.start(f"bare_pub_{ex}", bare_cmd("pub"), xenv)
             p.start(f"bare_sub_{ex}", bare_cmd("sub"), xenv)
+            lis.wait_bare(p)
             bare = measure_cpu(p, args.warmup, args.duration, lis.spin)
             loads.append(os.getloadavg()[0])
             p.stop()
@@ -345,6 +365,7 @@ def main() -> None:
             p = Procs(env, log_dir)
             for name in NODES:
                 p.start(f"{name}_{ex}", node_cmd(name), xenv)
+            lis.wait_status("servo_fts: controller", p)
             _wait(args.warmup, lis.spin)
             t0 = time.monotonic()
             cpu = measure_cpu(p, 0.0, args.duration, lis.spin)
@@ -376,9 +397,11 @@ def main() -> None:
                 if what == "bare":
                     p.start("bare_pub_load", bare_cmd("pub"), {**xenv, "BENCH_CPU_TICKS": str(ticks_file)})
                     p.start("bare_sub_load", bare_cmd("sub"), xenv)
+                    lis.wait_bare(p)
                 else:
                     for name in NODES:
                         p.start(f"{name}_load", node_cmd(name), xenv)
+                    lis.wait_status("servo_fts: controller", p)
                 _wait(args.warmup, lis.spin)
                 busy = Procs(env, log_dir)
                 for i in range(args.busy):
