@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Benchmark of recording and offline analysis (numbers go to docs/bags.md).
 
     python bench/bench_bag.py [--duration 60] [--rate 1000] [--out out/bench_bag]
@@ -157,10 +171,11 @@ def _template(msg: object, sentinels: list[float]) -> tuple[bytearray, list[int]
 
 
 def write_long_bag(path: Path, seconds: float, rate: float = 1000.0) -> int:
-    """A bag of every topic at `rate` for `seconds`, as the recorder writes it; returns messages.
+    """Return a bag of every topic at `rate` for `seconds`, as the recorder writes it; returns messages.
 
     Each message is rclpy's serialization of the nodes' message, with its values patched in place
-    (the same bytes serialize_message gives, at a fraction of the cost)."""
+    (the same bytes serialize_message gives, at a fraction of the cost).
+    """
     import math
     import shutil
     import struct

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Wall-time benchmark of the batch simulator against the scalar one and against OpenSMC.
 
     PYTHONPATH=. .venv/bin/python bench/bench_batch.py [--runs 10000] [--workers 2] [--laws adftsmc2 ...]
@@ -75,7 +89,7 @@ def chunk_cpu(sc: Scenario, runs: int) -> float:
 
 
 def opensmc_loop():
-    """The smc_sat loop of `scenario('smc_sat')` built from OpenSMC's parts; returns a run() closure."""
+    """Return the smc_sat loop of `scenario('smc_sat')` built from OpenSMC's parts; returns a run() closure."""
     from opensmc.core import Controller, Plant
     from opensmc.reaching import Saturation
     from opensmc.simulator import Simulator

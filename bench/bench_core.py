@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Wall-time benchmark of the ROS-free core.
 
     PYTHONPATH=. .venv/bin/python bench/bench_core.py [--repeat 21] [--campaign-repeat 3]
@@ -63,7 +77,7 @@ def scenario(law: str, eta: float = 0.5, setpoint: float = 1200.0) -> Scenario:
 
 
 def control_closed_loop(sc: Scenario):
-    """The PI closed loop of `sc` as python-control systems; returns (system, T, U)."""
+    """Return the PI closed loop of `sc` as python-control systems; returns (system, T, U)."""
     import control as ct
 
     p: PMSParams = sc.plant

@@ -215,7 +215,8 @@ class Listener:
 
     def wait_status(self, name: str, procs: Procs, timeout: float = 120.0) -> None:
         """Until a status called `name` arrives after now (the nodes are up): on a loaded machine
-        importing scipy alone can take longer than any fixed warm-up."""
+        importing scipy alone can take longer than any fixed warm-up.
+        """
         t0 = time.monotonic()
         while not any(t >= t0 for t, _, _ in self.diag.get(name, [])):
             procs.check_alive()
@@ -264,7 +265,7 @@ CATEGORIES = ("executor + take/deserialise (native)", "publish: serialise + DDS 
 
 
 def classify(stack: str) -> str | None:
-    """The category of one py-spy sample (frames root -> leaf, ';'-separated); None = waiting (not CPU).
+    """Return the category of one py-spy sample (frames root -> leaf, ';'-separated); None = waiting (not CPU).
 
     The rclpy extension is stripped, so native frames inside it have no names: everything under
     runtime.spin that is not in a Python callback counts as executor, including taking and

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Real time at idle and under load, per law, beside the bare rclpy timer under the same load.
 
     python bench/bench_realtime.py [--seconds 20] [--laws pi,adftsmc2,...] [--out docs/figures/...]
@@ -50,7 +64,7 @@ def busy(n: int = 2) -> list[subprocess.Popen]:
 
 
 def bare(seconds: float, env: dict[str, str], fifo: bool = False) -> tuple[float, float]:
-    """The bare timer on the normal scheduler, or (fifo) at SCHED_FIFO 40 as the nodes run."""
+    """Return the bare timer on the normal scheduler, or (fifo) at SCHED_FIFO 40 as the nodes run."""
     cmd = [sys.executable, "-c", BARE, str(seconds)]
     out = subprocess.run((["chrt", "-f", "40"] if fifo else []) + cmd, capture_output=True, text=True, env=env,
                          timeout=seconds + 60).stdout.split()

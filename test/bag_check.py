@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The columnar reader against rosbags: every bag the tests write is decoded both ways and compared.
 
 `assert_same_as_rosbags(bag)`: for every topic, our scan has rosbags' message count, log times and
@@ -25,7 +39,8 @@ def _nan_where_empty(seqs: list, joint: str, names: list[list[str]]) -> np.ndarr
 
 def _deserialize(raw: bytes, typename: str) -> object:
     """rosbags' CDR deserializer, without its check against trailing bytes: rclpy's
-    serialize_message (what the tests write with) leaves up to 8 bytes of padding after a message."""
+    serialize_message (what the tests write with) leaves up to 8 bytes of padding after a message.
+    """
     from servo_fts.bagfile.msgdefs import typestore
 
     ts = typestore()

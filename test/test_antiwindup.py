@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Anti-windup as a named strategy (issue 15) and the applied u in ADFTSMC-2's regressor."""
 
 from dataclasses import replace
@@ -57,7 +71,8 @@ def test_the_batch_runs_the_same_strategy(law, antiwindup):
 
 def test_adftsmc2_regressor_uses_the_applied_u():
     """eta_hat' = Y kd sigma_dot [phi + psi u] with u the sample sigma_dot was built with (ADFTSMC-1's rule),
-    not the u this step computes: with the literal regressor (psi = 1) the two differ."""
+    not the u this step computes: with the literal regressor (psi = 1) the two differ.
+    """
     gains = replace(RETUNED["adftsmc2"], regressor="literal", Y=1e-9, projection=False)
     law = make_law("adftsmc2", gains, PMSParams())
     law.u = 1.0

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Closed-loop runs through the real nodes (lock-step), recorded, evaluated, replayed.
 
 * `experiment --launch` records a run whose metrics (and traces) equal the core simulator's on
@@ -163,7 +177,7 @@ def test_experiment_against_running_nodes(tmp_path: Path) -> None:
 
 
 def _copy_bag(src: Path, dst: Path, keep: Any) -> None:
-    """A copy of the bag with the messages for which keep(topic, index, count) is true."""
+    """Return a copy of the bag with the messages for which keep(topic, index, count) is true."""
     from servo_fts.bagfile.writer import BagWriter
 
     with BagReader(src) as r:
@@ -207,7 +221,8 @@ def test_a_fault_that_never_arrived_is_reported(launched_run) -> None:
 
 def test_realtime_demo_applies_the_fault_on_time(tmp_path: Path) -> None:
     """The demo's experiment in real time: the fault is recorded within one period of t = 1 s, the
-    figure's eta step is that recorded one, and eta_hat moves to it."""
+    figure's eta step is that recorded one, and eta_hat moves to it.
+    """
     lease = allocate_domain_id()
     env = ros_env(lease.domain)
     env["PYTHONPATH"] = f"{ROOT}{os.pathsep}{env.get('PYTHONPATH', '')}"
@@ -278,7 +293,8 @@ def test_sigkill_of_the_launcher_leaves_no_node_running(tmp_path: Path) -> None:
 
 def test_a_run_incomplete_after_every_attempt_fails_and_is_set_aside(tmp_path: Path, monkeypatch) -> None:
     """The campaign's retry: three attempts that all miss samples end in an error, and the bag is kept
-    as <run>.incomplete, never under the run's name (so it is never analysed as a good run)."""
+    as <run>.incomplete, never under the run's name (so it is never analysed as a good run).
+    """
     from types import SimpleNamespace
 
     from servo_fts.experiments import experiment as ex
@@ -307,7 +323,8 @@ def test_a_run_incomplete_after_every_attempt_fails_and_is_set_aside(tmp_path: P
 
 def test_plan_against_record_with_the_drivers_history() -> None:
     """/fault_events is transient local: a running driver's history reaches back before t0. The state
-    at t0 is the last message up to then; a planned step must be found within one period."""
+    at t0 is the last message up to then; a planned step must be found within one period.
+    """
     from servo_fts.experiments.analyze import compare_plan
     from servo_fts.experiments.spec import spec_from_dict
 

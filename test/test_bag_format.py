@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Bag format, offline reading, reindex and the tools' error handling (no DDS involved)."""
 
 from __future__ import annotations
@@ -62,7 +76,7 @@ def _cmd(k: int) -> JointState:
 
 def write_bag(path: Path, n: int = 2000, chunk_size: int = 256 * 1024, experiment: dict | None = None,
               legacy_command: bool = False) -> Path:
-    """A bag as the recorder writes it: our topics at 1 kHz, n samples (legacy: Float64 voltage_command)."""
+    """Return a bag as the recorder writes it: our topics at 1 kHz, n samples (legacy: Float64 voltage_command)."""
     w = BagWriter(path, chunk_size=chunk_size, experiment=experiment or {"law": "adftsmc2", "test": True})
     types = dict(TOPICS, **({"/voltage_command": "std_msgs/msg/Float64"} if legacy_command else {}))
     ch = {t: w.add_topic(t, types[t], [default_offered_qos(t)])
@@ -171,7 +185,8 @@ def test_old_bags_with_float64_voltage_command_still_read(tmp_path: Path) -> Non
 
 def test_compressed_chunks_read_into_an_owned_buffer(tmp_path: Path) -> None:
     """A zstd-compressed bag (as `ros2 bag record --compression-mode message` or others may write):
-    same values as rosbags, and the series do not hold a copy of the file."""
+    same values as rosbags, and the series do not hold a copy of the file.
+    """
     from mcap.writer import CompressionType, Writer
 
     from servo_fts.bagfile.msgdefs import full_definition
@@ -221,7 +236,8 @@ def test_joint_state_roundtrip_any_layout(tmp_path_factory, values: list[float],
 
 def _complete_chunk_messages(data: bytes) -> int:
     """Messages in the intact chunks that lie completely in `data` (independent count: mcap's StreamReader,
-    CRC-checked chunk by chunk)."""
+    CRC-checked chunk by chunk).
+    """
     import io
 
     from mcap.records import Chunk, Message
@@ -329,7 +345,8 @@ def test_flipped_bits_are_detected_and_reindex_drops_only_the_bad_chunk(tmp_path
 
 def test_a_damaged_chunk_length_costs_only_that_chunk(tmp_path: Path) -> None:
     """Even a flipped record length (the stream cannot go on after it) loses one chunk: a finished
-    file with an intact summary is reindexed chunk by chunk at the offsets its summary gives."""
+    file with an intact summary is reindexed chunk by chunk at the offsets its summary gives.
+    """
     import io
 
     from mcap.records import Chunk, Message
@@ -372,7 +389,8 @@ def test_truncated_bag_with_a_bad_chunk_early_keeps_all_later_chunks(tmp_path: P
 def test_random_damage_is_refused_or_harmless(tmp_path_factory, bag: Path, flips: list[int], junk: bytes,
                                               cut: bool) -> None:
     """Random flipped bytes, appended junk or a cut: the reader refuses the file (BagError naming reindex)
-    or reads exactly the original messages; reindex then recovers without raising anything else."""
+    or reads exactly the original messages; reindex then recovers without raising anything else.
+    """
     data = (bag / "bag_0.mcap").read_bytes()
     bad = _flip(data, *[f % len(data) for f in flips])
     bad = bad[: len(bad) * 2 // 3] + junk if cut else bad

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Recording through DDS: nothing lost at 1 kHz, SIGINT gives a complete bag, SIGKILL a reindexable one.
 
 Each test runs in its own ROS_DOMAIN_ID with LOCALHOST discovery (ros_harness); every process
@@ -119,8 +133,9 @@ def test_sigkill_then_reindex_keeps_every_complete_chunk(tmp_path: Path, env: di
 
 @pytest.fixture(params=["tmpfs", "fsize"])
 def small_disk(request, tmp_path: Path):
-    """A place where writing fails after ~600 kB: a 600 kB tmpfs (needs mount rights) or, everywhere,
-    RLIMIT_FSIZE on the recorder (the kernel refuses the write that would pass it: EFBIG)."""
+    """Return a place where writing fails after ~600 kB: a 600 kB tmpfs (needs mount rights) or, everywhere,
+    RLIMIT_FSIZE on the recorder (the kernel refuses the write that would pass it: EFBIG).
+    """
     mnt = tmp_path / "disk"
     mnt.mkdir()
     if request.param == "tmpfs":

@@ -1,5 +1,20 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The chapter-5 campaign: its matrix, determinism across worker counts, the comparison with
-the thesis's reported rows and the evaluation of the chapter-6 conclusions."""
+the thesis's reported rows and the evaluation of the chapter-6 conclusions.
+"""
 
 import math
 

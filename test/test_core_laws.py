@@ -1,5 +1,20 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The control laws in closed loop on the simulated PMS: tracking, the fault-tolerant claims,
-the Lyapunov functions of the thesis, and the stiff u-dynamics of the dynamic laws (erratum 4)."""
+the Lyapunov functions of the thesis, and the stiff u-dynamics of the dynamic laws (erratum 4).
+"""
 
 import math
 from dataclasses import replace
@@ -48,7 +63,8 @@ def test_adftsmc2_reaches_setpoint_and_estimates_eta_under_every_load(setpoint, 
 
 def test_smc_sign_cannot_hold_the_setpoint_under_the_full_load():
     """§5.2: the traditional SMC stays below the set point under the magnet. In the model this
-    happens once the load needs more than its switching authority beta/g (~0.3 V)."""
+    happens once the load needs more than its switching authority beta/g (~0.3 V).
+    """
     for setpoint in (1200.0, 1800.0):
         _, m = run("smc_sign", setpoint, 1.0)
         assert m.mean_speed_ss < 0.9 * setpoint, m
@@ -136,7 +152,8 @@ def _assert_nonincreasing(V, t, t_from, tol):
 
 def _assert_reaching_then_bounded(V, t, t_slide, bound):
     """Reaching phase (10 ms after the step to t_slide): V decreases, to 0.1 % of V at its start;
-    sliding phase: V stays within `bound`."""
+    sliding phase: V stays within `bound`.
+    """
     reach = (t >= 0.01) & (t <= t_slide)
     rise = np.maximum.accumulate(V[reach][::-1])[::-1] - V[reach]
     assert np.max(rise) <= 1e-3 * V[reach][0]
@@ -151,7 +168,8 @@ def _sliding_start(res, surface, band):
 
 def test_lyapunov_smc_3_10():
     """Reaching phase: V = s^2/2 decreases (to 0.1 % of V at its start); sliding phase: the sampled
-    law keeps s inside the boundary layer, V <= Delta^2/2."""
+    law keeps s inside the boundary layer, V <= Delta^2/2.
+    """
     res = _quiet("smc_sat")
     V = 0.5 * res.s**2
     band = RETUNED["smc_sat"].delta

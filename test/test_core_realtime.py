@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The real-time loop in the core: late samples, the oscillation of issue 8, the supervisor, the gain check."""
 
 from __future__ import annotations
@@ -25,7 +39,7 @@ RETUNED = load_gain_set("retuned")
 
 
 def late_loop(law: str, measured_dt: bool, seconds: float = 12.0, r: float = 1200.0, seed: int = 1):
-    """A loaded real-time loop: periods of 1.2-2 ms (500-830 Hz) and, now and then, a 10-90 ms stall.
+    """Return a loaded real-time loop: periods of 1.2-2 ms (500-830 Hz) and, now and then, a 10-90 ms stall.
 
     The sim backend advances the motor by the time that really passed (as a motor does); the
     controller is told that interval (measured_dt) or assumes its nominal 1 ms.

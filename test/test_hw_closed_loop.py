@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Closed loop through the bridge emulator on a real pty vs the same controller on SimBackend.
 
 Lock-step mode (one plant sample per SET_VOLTAGE) must reproduce SimBackend to float32
@@ -54,7 +68,8 @@ def closed_loop(backend, law="pi", gains=None, n=N, pace=None, ctrl=None):
 
 def lockstep_backend(path, **kw):
     """Lock-step: a retried SET_VOLTAGE would step the plant twice, so give replies ample time
-    (a loaded 2-core box can stall a process for tens of ms)."""
+    (a loaded 2-core box can stall a process for tens of ms).
+    """
     be = SerialBackend(path, reply_timeout=0.5, hello_timeout=0.5, link_timeout=2.0, **kw)
     assert be.state == "up", be.health()
     assert be.arm(), be.health()  # connected disarmed; the motor moves only once armed
@@ -107,7 +122,8 @@ def test_lockstep_adftsmc2_retuned_matches_sim(lockstep):
 def test_lockstep_calibration_is_undone(lockstep):
     """A bridge with its own tacho constant, output gain and offset: the backend configured with
     the same calibration sees exactly the SI quantities the sim sees. (amp_gain > 1 so that the
-    full +-2.5 V at the PMS input stays inside the bridge terminal's +-2.5 V.)"""
+    full +-2.5 V at the PMS input stays inside the bridge terminal's +-2.5 V.)
+    """
     emu = lockstep(tacho_v_per_krpm=3.17, amp_gain=1.07, offset_v=0.021)
     with lockstep_backend(emu.path, tacho_v_per_krpm=3.17, amp_gain=1.07, offset_v=0.021) as be:
         y, ok = closed_loop(be)
@@ -216,7 +232,8 @@ def connect(path, seconds=5.0, **kw):
 
 def test_realtime_executable_reaches_set_point(tmp_path):
     """1.5 s paced at 1 kHz, then (bounded) up to 5 s more until the last 100 samples average
-    within 2 % of the set point: a loaded machine may run the loop late, not wrong."""
+    within 2 % of the set point: a loaded machine may run the loop late, not wrong.
+    """
     link = str(tmp_path / "pms_rt")
     p = _start_cli(link)
     try:

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Link faults through a real pty pair: each is detected, counted in health(), ends with 0 V at
 the emulated PMS input within the stated bound, and the link recovers when the fault clears.
 
@@ -50,7 +64,8 @@ def rig(tmp_path):
 
 def drive(be, seconds, u=U, until=None, dt=1e-3, min_steps=None):
     """Step at ~1 kHz for up to `seconds` (or until `until(sample)`); returns the samples.
-    With `min_steps`, keep going (up to 10 x `seconds`) until that many steps were made."""
+    With `min_steps`, keep going (up to 10 x `seconds`) until that many steps were made.
+    """
     out = []
     t0 = time.monotonic()
     t_end = t0 + seconds
@@ -105,7 +120,8 @@ def recover(emu, be):
 
 def link_breaking_fault(emu, be, fault, cleared, counter, what):
     """Switch the emulator's `fault` attributes on, check detection, 0 V and counters, then set
-    `cleared` and check the link recovers."""
+    `cleared` and check the link recovers.
+    """
     healthy(emu, be)
     h0 = be.health()
     t_on = emu.mark(what)
@@ -228,7 +244,8 @@ def test_device_vanishes_and_comes_back(rig):
 
 def test_host_stops_stepping(rig):
     """The driver hangs (or dies): the bridge watchdog alone brings the motor to 0 V; on resume
-    the backend sees the bridge's HB_TIMEOUT, counts it, and stays disarmed until arm()."""
+    the backend sees the bridge's HB_TIMEOUT, counts it, and stays disarmed until arm().
+    """
     emu, be = rig
     healthy(emu, be)
     t_on = emu.mark("host pause")
@@ -296,7 +313,7 @@ def wait_latched(be, seconds=1.0):
 
 
 def assert_stays_disarmed(emu, be, seconds=0.5):
-    """The driver keeps commanding U, the bridge stays disarmed at 0 V, every sample says so."""
+    """Return the driver keeps commanding U, the bridge stays disarmed at 0 V, every sample says so."""
     samples = drive(be, seconds, min_steps=100)
     good = [s for s in samples if s.ok]
     assert be.state == "up" and len(good) >= 0.5 * len(samples), be.health()
@@ -308,7 +325,8 @@ def assert_stays_disarmed(emu, be, seconds=0.5):
 
 def test_bridge_estop_survives_link_drop_and_reconnect(rig):
     """Operator e-stop on the bridge, then a USB unplug/replug: the reconnect must not re-arm,
-    even though the button was released meanwhile; only arm() does."""
+    even though the button was released meanwhile; only arm() does.
+    """
     emu, be = rig
     healthy(emu, be)
     t = emu.mark("button")
@@ -332,7 +350,8 @@ def test_bridge_estop_survives_link_drop_and_reconnect(rig):
 
 def test_bridge_estop_pressed_while_host_away_is_seen_at_reconnect(rig):
     """The button is pressed and released while the link is down (the host never saw it): the
-    bridge keeps ESTOP_INPUT across the new HELLO, the probation samples latch it, no ARM."""
+    bridge keeps ESTOP_INPUT across the new HELLO, the probation samples latch it, no ARM.
+    """
     emu, be = rig
     healthy(emu, be)
     emu.vanish()
@@ -351,7 +370,8 @@ def test_bridge_estop_pressed_while_host_away_is_seen_at_reconnect(rig):
 
 def test_bridge_estop_held_through_reconnect_then_released(rig):
     """Button held across a link drop: the link comes up (no flapping, no ARM storm) but stays
-    disarmed; releasing the button alone re-arms nothing; arm() while held is refused."""
+    disarmed; releasing the button alone re-arms nothing; arm() while held is refused.
+    """
     emu, be = rig
     healthy(emu, be)
     emu.estop_button = True
@@ -375,7 +395,8 @@ def test_bridge_estop_held_through_reconnect_then_released(rig):
 def test_arm_nak_after_reconnect_latches_instead_of_retrying(rig, monkeypatch):
     """A bridge that refuses ARM (NAK BAD_VALUE, button held) without reporting the flag in its
     status (a v1.0 bridge): after a reconnect nothing arms by itself; the operator's arm() is
-    refused, latches as e-stop held, and is not mistaken for a link failure."""
+    refused, latches as e-stop held, and is not mistaken for a link failure.
+    """
     emu, be = rig
     healthy(emu, be)
     monkeypatch.setattr(emu, "_estop_input", lambda now: emu._disarm(0, now))  # no status bits

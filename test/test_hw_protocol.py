@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Wire protocol v1: CRC, payload round trips, the streaming decoder under chunking, garbage, corruption."""
 
 from __future__ import annotations
@@ -92,7 +106,8 @@ def test_any_chunking_gives_the_same_frames(frs, data):
 @given(st.lists(st.tuples(st.binary(max_size=40), frames), min_size=1, max_size=6), st.binary(max_size=40))
 def test_resynchronizes_after_garbage(chunks, tail):
     """Valid frames interleaved with arbitrary junk (which may contain SOF bytes and even look like
-    headers) are all recovered, in order, with nothing fed after them."""
+    headers) are all recovered, in order, with nothing fed after them.
+    """
     dec = wire.Decoder()
     stream = b"".join(junk + wire.encode(t, s, m) for junk, (t, s, m) in chunks) + tail
     got = dec.feed(stream)
@@ -162,7 +177,8 @@ def test_counters_and_corrupt_length_does_not_stall():
 @pytest.mark.parametrize("junk", [b"\xa5\x07", b"\xa5\x14\x82", b"\xa5\x1a\x81\x00", b"\xa5"])
 def test_junk_header_does_not_hide_the_next_frame(junk):
     """Junk that looks like the start of a (long) frame must not hold back a valid short frame
-    that arrives right after it and then nothing more (a request/reply link goes quiet)."""
+    that arrives right after it and then nothing more (a request/reply link goes quiet).
+    """
     good = wire.encode(wire.MsgType.SET_VOLTAGE, 3, wire.SetVoltage(0.5))
     out = wire.Decoder().feed(junk + good)
     assert [(f.type, f.seq) for f in out] == [(wire.MsgType.SET_VOLTAGE, 3)]

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The own-rig workflow end to end (docs/tuning.md): a rig that is not the default motor
 (J_t x 1.5, d_k x 0.7), emulated on a pty -> a step-response bag -> `identify --bag` -> `tune`
 -> an experiment with the tuned gains -> its evaluation; on that rig the tuned gains must beat
@@ -5,7 +19,8 @@ the shipped retuned ones on the tuning cost.
 
 Two paths: without ROS (the serial backend in this process drives the emulator; the bag written
 with the package's bag writer), and through the nodes (bridge_emulator, driver with the serial
-backend, controller, `experiment`, `analyze` as processes)."""
+backend, controller, `experiment`, `analyze` as processes).
+"""
 
 from __future__ import annotations
 
@@ -59,7 +74,7 @@ def identify_and_tune(bag: Path, out: Path, rel: float = 0.03) -> tuple[PMSParam
 
 
 def assert_tuned_beats_retuned_on_the_rig_in_simulation(tuned_gains) -> None:
-    """The claim on the true rig plant, on cases the tuning never saw (held-out draw)."""
+    """Return the claim on the true rig plant, on cases the tuning never saw (held-out draw)."""
     opts = TuneOptions(law=LAW, robustness=RobustnessSpec(seed=12345))
     with BatchEvaluator(2) as ev:
         s = score(opts, RIG, {"tuned": tuned_gains, "retuned": RETUNED[LAW]}, ev)
@@ -79,7 +94,7 @@ def _serial(emu_path: str):
 
 
 def _record_step_bag(be, path: Path, volts: float = 1.5, n: int = 2500, k_step: int = 100) -> None:
-    """An open-loop voltage step, as a rig user records one, into a rosbag2 bag."""
+    """Return an open-loop voltage step, as a rig user records one, into a rosbag2 bag."""
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
@@ -105,7 +120,7 @@ def _record_step_bag(be, path: Path, volts: float = 1.5, n: int = 2500, k_step: 
 
 
 def _closed_loop_cost(be, gains, n: int = 2000) -> float:
-    """A set-point step on the rig with the node's controller core (it models the default plant)."""
+    """Return a set-point step on the rig with the node's controller core (it models the default plant)."""
     # Armed again, as an operator would: the bridge's watchdog disarmed it while identify and tune ran.
     assert be.arm(), be.health()
     ctrl = SpeedController(ControllerConfig(law=LAW), gains, PMSParams())
@@ -152,7 +167,8 @@ def _lifecycle_activate(h, node: str = "/driver", cycle: bool = False) -> str:
 
     The driver leaves `active` by design when the serial link drops or it cannot keep its rate (a
     stall of a loaded box), and stays at 0 V until an operator activates it again; the controller,
-    fed no motion meanwhile, declares loss of control and stops at 0 V until it is activated again."""
+    fed no motion meanwhile, declares loss of control and stops at 0 V until it is activated again.
+    """
     from lifecycle_msgs.srv import ChangeState, GetState
 
     def call(srv_type, name, req):
@@ -182,7 +198,8 @@ def _experiment(h, out: Path, scenario: dict, gain_set: str | None = None, moved
 
     A run in which the motor did not move or that does not cover its window (the driver had dropped
     the link and gone inactive, see `_lifecycle_activate`) is not an experiment of the law: the
-    driver is activated again and the run repeated, at most three times."""
+    driver is activated again and the run repeated, at most three times.
+    """
     from servo_fts.bagfile.errors import BagError
     from servo_fts.experiments.analyze import load_run
 
@@ -227,15 +244,16 @@ def _exe(name: str) -> list[str]:
 
 
 def _raised(cmd: list[str]) -> list[str]:
-    """The emulated bridge at real-time priority (SCHED_FIFO 40, what the driver's executable
+    """Return the emulated bridge at real-time priority (SCHED_FIFO 40, what the driver's executable
     gives its own threads), as the bridge's firmware on a real rig is: on a machine shared with
     other work a 40 ms stall of either side drops the serial link (its 30 ms timeout). Unchanged
-    where that is not allowed (not root, no chrt)."""
+    where that is not allowed (not root, no chrt).
+    """
     return ["chrt", "-f", "40", *cmd] if shutil.which("chrt") and os.geteuid() == 0 else cmd
 
 
 def _bag_cost(bag: Path) -> float:
-    """The tuning cost of a recorded run: measured speed and commanded voltage read from the bag."""
+    """Return the tuning cost of a recorded run: measured speed and commanded voltage read from the bag."""
     from servo_fts.experiments.analyze import load_run
 
     tr = load_run(bag).traces

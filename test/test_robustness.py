@@ -1,5 +1,20 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The robustness sweep and its executable: the answer it gives, independence of the split
-(1 worker, 2 processes, a Dask cluster: identical CSVs), Monte-Carlo draws, bad sweep files."""
+(1 worker, 2 processes, a Dask cluster: identical CSVs), Monte-Carlo draws, bad sweep files.
+"""
 
 import shutil
 import subprocess
@@ -33,7 +48,8 @@ def _write(tmp_path, doc, name="sweep.yaml"):
 
 def test_the_sweep_tells_the_laws_apart():
     """smc_sign cannot hold the set point under the full magnet (its switching authority is ~0.3 V),
-    ADFTSMC-2 holds it everywhere in this small set; eta_hat tracks the load."""
+    ADFTSMC-2 holds it everywhere in this small set; eta_hat tracks the load.
+    """
     res = run_sweep(Sweep.from_dict(SMALL), chunk_runs=5)
     eta = res.coords["fault.eta"]
     a2, sign = res.metrics["adftsmc2"], res.metrics["smc_sign"]

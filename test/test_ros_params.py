@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Controller parameters through the real rcl_interfaces services (as `ros2 param set` calls them).
 
 Refusals: negative gains, NaN/inf, unknown law, wrong type, u_limit outside (0, 2.5] V are refused
@@ -126,7 +140,8 @@ def test_params_file_and_installed_executable(tmp_path):
     """`--params-file config/gains_thesis.yaml` on the installed controller; driver.yaml on the installed driver.
 
     The printed gains bang-bang or miss the set point at 1 kHz (docs/gains.md), so the gain check
-    refuses them (test_thesis_gains_are_refused_at_1khz); an expert accepts them explicitly."""
+    refuses them (test_thesis_gains_are_refused_at_1khz); an expert accepts them explicitly.
+    """
     with RosHarness(tmp_path) as h:
         c = h.start("controller", ros_args=["--params-file", str(ROOT / "config" / "gains_thesis.yaml"),
                                             "-p", "gain_check:=false"])

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Safety of the controller process: output limit, NaN/inf measurements, feedback timeout, driver restart."""
 
 import math
@@ -101,7 +115,8 @@ DRV_DIAG = "servo_fts: driver"
 
 def test_realtime_driver_applies_0v_when_the_controller_dies_and_resumes(tmp_path):
     """SIGKILL the controller: the real-time driver must not hold its last command (with backend
-    serial the bridge's heartbeat is fed by the driver, so nothing else would stop the motor)."""
+    serial the bridge's heartbeat is fed by the driver, so nothing else would stop the motor).
+    """
     timeout = 0.1
     margin = 1.0  # generous: DDS delivery and a loaded 2-core machine
     ctrl_params = {"controller_type": "pi", "setpoint_rpm": 1000.0}

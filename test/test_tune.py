@@ -1,5 +1,20 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """`tune` and servo_fts.core.tuning: the cost, the robustness set, both evaluators, both optimisers,
-the params file the controller node loads, and the command line's refusals."""
+the params file the controller node loads, and the command line's refusals.
+"""
 
 from __future__ import annotations
 
@@ -98,7 +113,8 @@ def test_search_space_round_trips_and_keeps_options():
 @pytest.mark.parametrize("optimizer", ["cma", "de"])
 def test_tuning_improves_on_the_base_on_training_and_held_out_cases(optimizer):
     """PI on the default plant: the shipped gains overshoot ~17 %; a short tuning must do better
-    on the cases it tuned on and on cases it never saw, and the node's gain check accepts it."""
+    on the cases it tuned on and on cases it never saw, and the node's gain check accepts it.
+    """
     opts = TuneOptions(law="pi", budget=36, optimizer=optimizer, robustness=RobustnessSpec(n_train=4, n_holdout=6))
     with BatchEvaluator(2) as ev:
         res = tune(opts, PMSParams(), RETUNED["pi"], ev)

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """numpy decoding of the CDR messages of our topics, straight from a RawSeries.
 
 CDR (XCDR1, little endian, as rmw_fastrtps writes): a 4-byte encapsulation header, then the
@@ -46,7 +60,7 @@ class _Cdr:
         return int(self._un("I", 4))
 
     def count(self) -> int:
-        """A u32 that shapes the layout (a sequence or string length)."""
+        """Return a u32 that shapes the layout (a sequence or string length)."""
         v = self.u32()
         self.marks.extend(range(4 + self.p - 4, 4 + self.p))
         return v

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Message definitions and type hashes of ROS 2 Jazzy types, from the rosbags typestore.
 
 `full_definition` is the ros2msg schema text an MCAP channel carries (the type's fields, then each
@@ -28,7 +42,7 @@ def _known(typename: str) -> str:
 
 @functools.cache
 def full_definition(typename: str) -> str:
-    """The complete ros2msg schema text of `typename` (e.g. 'sensor_msgs/msg/JointState')."""
+    """Return the complete ros2msg schema text of `typename` (e.g. 'sensor_msgs/msg/JointState')."""
     return str(typestore().generate_msgdef(_known(typename), ros_version=2)[0])
 
 
@@ -39,9 +53,10 @@ def type_hash(typename: str) -> str:
 
 
 def deserialize(data: bytes | memoryview, typename: str) -> Any:
-    """A CDR message as a rosbags message object (field names as in the .msg).
+    """Return a CDR message as a rosbags message object (field names as in the .msg).
 
-    Trailing padding is accepted (rmw serialization may leave up to 8 bytes after the message)."""
+    Trailing padding is accepted (rmw serialization may leave up to 8 bytes after the message).
+    """
     ts = typestore()
     raw = bytes(data)
     try:

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """BagReader: offline reading of rosbag2 MCAP bags, without DDS, damage detected before anything is read.
 
 Opening checks the file's CRCs (summary; data section, else every chunk as it is read), so a
@@ -109,7 +123,8 @@ def find_bag_files(path: str | Path) -> tuple[Path, Path, Path | None]:
 class BagReader:
     """Open a bag (directory or .mcap file) for reading; use as a context manager or call close().
 
-    Series returned by `scan` stay valid after close (the mapping lives as long as they do)."""
+    Series returned by `scan` stay valid after close (the mapping lives as long as they do).
+    """
 
     def __init__(self, path: str | Path):
         self.dir, self.mcap_path, self.metadata_path = find_bag_files(path)
@@ -220,7 +235,7 @@ class BagReader:
 
     @property
     def experiment(self) -> dict[str, Any] | None:
-        """The experiment configuration the recorder stored, or None for a foreign bag."""
+        """Return the experiment configuration the recorder stored, or None for a foreign bag."""
         return self._json_record(EXPERIMENT_RECORD)
 
     @property

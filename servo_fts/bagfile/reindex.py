@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """`reindex`: make a bag readable again after its recorder was killed, or its file was damaged.
 
 A killed recorder leaves an .mcap without summary and footer (and no metadata.yaml); a damaged
@@ -165,8 +179,9 @@ def _salvage(data: bytes) -> _Salvage:
 
 
 def _salvage_indexed(data: bytes) -> _Salvage | None:
-    """A finished file whose summary is intact: each chunk and metadata record is read on its own at
-    the offset the summary gives, so a damaged record (even its length) costs only itself."""
+    """Return a finished file whose summary is intact: each chunk and metadata record is read on its own at
+    the offset the summary gives, so a damaged record (even its length) costs only itself.
+    """
     import zlib
 
     from mcap.exceptions import McapError

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """BagWriter: a rosbag2 bag (directory, metadata.yaml version 9, one MCAP file), no ROS needed.
 
 Layout, as `ros2 bag record -s mcap` writes it (rosbag2 Jazzy):
@@ -114,7 +128,7 @@ def prepare_output(path: str | os.PathLike[str], overwrite: bool) -> Path:
 
 def metadata_document(topics: Iterable[TopicInfo], file_name: str, start_ns: int, end_ns: int,
                       custom_data: dict[str, str] | None = None) -> dict[str, Any]:
-    """The rosbag2 version-9 metadata (the content of metadata.yaml)."""
+    """Return the rosbag2 version-9 metadata (the content of metadata.yaml)."""
     topics = list(topics)
     count = sum(t.message_count for t in topics)
     if count == 0:

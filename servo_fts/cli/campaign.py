@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """campaign: the chapter-5 experiments (every law x set point x eta x gain set) and the report.
 
     campaign                         # everything, key figures, into out/campaign/
@@ -111,7 +125,7 @@ def draw_figures(specs: list[cc.RunSpec], which: str, out_dir: Path, progress: b
 
 
 def _block(text: str, name: str) -> str:
-    """The body of generated block `name` of a page."""
+    """Return the body of generated block `name` of a page."""
     return text.split(f"`campaign --doc`: {name} -->", 1)[1].split("<!-- end -->", 1)[0]
 
 

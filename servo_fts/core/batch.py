@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Batch simulation: N closed loops at once, vectorised over the runs with numpy.
 
 The semantics are those of `servo_fts.core.simulator.simulate` (sample k at t_k = k dt: sensor,
@@ -138,7 +152,8 @@ class BatchSpec:
 
     `values[key]` is a sequence of `n_runs` numbers or one number for every run. `ss_window` (s)
     and `settle_band` (fraction of the step) define the metrics; `record` names the traces to
-    keep (of `servo_fts.core.simulator.TRACES`; metrics never need them)."""
+    keep (of `servo_fts.core.simulator.TRACES`; metrics never need them).
+    """
 
     base: Scenario = field(default_factory=Scenario)
     n_runs: int = 1
@@ -190,7 +205,7 @@ class BatchSpec:
         return self.base.law
 
     def column(self, key: str, default: float) -> np.ndarray:
-        """The per-run values of `key` (float array), `default` where it does not vary."""
+        """Return the per-run values of `key` (float array), `default` where it does not vary."""
         v = self.values.get(key)
         return np.full(self.n_runs, float(default)) if v is None else v
 
@@ -211,7 +226,8 @@ class BatchSpec:
 @dataclass
 class BatchResult:
     """`metrics[name]`: one value per run (see METRICS); `traces[name]`: (n_runs, n_steps), the
-    recorded traces (nan after a run's last sample)."""
+    recorded traces (nan after a run's last sample).
+    """
 
     spec: BatchSpec
     metrics: dict[str, np.ndarray]
@@ -260,7 +276,7 @@ def _base_reference(sc: Scenario) -> tuple[float, float, float]:
 
 
 def chunk_specs(spec: BatchSpec, chunk_runs: int = 1024) -> list[BatchSpec]:
-    """The chunks `simulate_batch` runs: runs [0, chunk_runs), [chunk_runs, 2 chunk_runs), ..."""
+    """Return the chunks `simulate_batch` runs: runs [0, chunk_runs), [chunk_runs, 2 chunk_runs), ..."""
     if chunk_runs < 1:
         raise ValueError(f"chunk_runs: expected >= 1, got {chunk_runs!r}")
     return [spec.subset(a, min(a + chunk_runs, spec.n_runs)) for a in range(0, spec.n_runs, chunk_runs)]
@@ -276,7 +292,8 @@ def simulate_batch(
     client's executor) runs chunks of `chunk_runs` runs, else they run here. The chunks do not
     depend on the executor, and every run is computed independently of the others in its chunk,
     so the results do not depend on how the work was spread. `progress(n)` is called with the
-    number of runs of each finished chunk."""
+    number of runs of each finished chunk.
+    """
     chunks = chunk_specs(spec, chunk_runs)
     if executor is None or len(chunks) == 1:
         parts = []
@@ -343,7 +360,8 @@ BLOCK = 64  # samples moved between the run-major stores and the per-sample rows
 
 class _Recorder:
     """Traces stored run-major, (N, n), written a block of samples at a time: a per-sample column
-    write would touch N cache lines, a (BLOCK, N) -> (N, BLOCK) block transpose touches few."""
+    write would touch N cache lines, a (BLOCK, N) -> (N, BLOCK) block transpose touches few.
+    """
 
     def __init__(self, names: Iterable[str], N: int, n: int):
         self.n = n
@@ -361,7 +379,8 @@ class _Recorder:
 
 class _Plant:
     """The runs' motors: exact ZOH coefficients per run (switched at each run's fault sample),
-    the actuator path and the torque ripple of servo_fts.core.plant, on arrays."""
+    the actuator path and the torque ripple of servo_fts.core.plant, on arrays.
+    """
 
     def __init__(self, spec: BatchSpec, dt: np.ndarray, u_limit: np.ndarray):
         self.dt = dt
@@ -462,7 +481,7 @@ class _Sensor:
 
 
 def _law(spec: BatchSpec, u_limit: np.ndarray) -> Any:
-    """The base scenario's law, built on the runs' models with their gains, computing on arrays."""
+    """Return the base scenario's law, built on the runs' models with their gains, computing on arrays."""
     sc = spec.base
     entry = law_entry(sc.law)
     model_p = _ArrayParams(_plant_columns(spec, "model"))
@@ -481,7 +500,8 @@ def _law(spec: BatchSpec, u_limit: np.ndarray) -> Any:
 def simulate_chunk(spec: BatchSpec) -> BatchResult:
     """All runs of `spec` in one vectorised loop, here (what each worker of `simulate_batch` runs).
 
-    The loop is `simulate`'s: sensor, derivative estimate, law, output limit, (delay), plant."""
+    The loop is `simulate`'s: sensor, derivative estimate, law, output limit, (delay), plant.
+    """
     sc = spec.base
     N = spec.n_runs
     dt = 1.0 / spec.rate_hz
@@ -535,7 +555,7 @@ def simulate_chunk(spec: BatchSpec) -> BatchResult:
 
 
 def _first_at_or_after(t: np.ndarray, dt: np.ndarray) -> np.ndarray:
-    """The first sample index k with k dt >= t, per run."""
+    """Return the first sample index k with k dt >= t, per run."""
     k = np.ceil(t / dt - 1e-9)
     return np.maximum(np.where(k * dt < t, k + 1, k), 0).astype(np.int64)
 
@@ -543,11 +563,12 @@ def _first_at_or_after(t: np.ndarray, dt: np.ndarray) -> np.ndarray:
 def _metrics(spec: BatchSpec, rec: dict[str, np.ndarray], dt: np.ndarray, n_run: np.ndarray, r0: np.ndarray,
              r1: np.ndarray, t_ref: np.ndarray, f0: dict[str, np.ndarray], f1: dict[str, np.ndarray],
              k_sw: np.ndarray, u_limit: np.ndarray, has_eta: bool) -> dict[str, np.ndarray]:
-    """The per-run metrics, with the definitions of servo_fts.core.metrics.
+    """Return the per-run metrics, with the definitions of servo_fts.core.metrics.
 
     The traces are run-major, (N, n), and each run is reduced along its own row: numpy's pairwise
     sums depend on the memory layout, and a run's numbers must not depend on which runs share its
-    chunk."""
+    chunk.
+    """
     y, u = rec["y"], rec["u"]
     N, n = y.shape
     runs = np.arange(N)

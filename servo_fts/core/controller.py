@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The speed controller as a whole: measurement guard, x2 estimator, law, output limit, handover.
 
 This is what the ROS `controller` node runs each period, and what the simulator runs too:
@@ -86,7 +100,8 @@ class SpeedController:
 
     def start_from(self, y_rpm: float, u_applied: float, r_rpm: float) -> None:
         """Start (an activation) from the motor as it is: speed `y_rpm` at rest in its derivative,
-        `u_applied` volts at its input; the law is seeded so that it continues from that voltage."""
+        `u_applied` volts at its input; the law is seeded so that it continues from that voltage.
+        """
         self.reset()
         u = self._limit(u_applied) if math.isfinite(u_applied) else 0.0
         self._diff.reset(y_rpm, 0.0)
@@ -170,12 +185,11 @@ class SpeedController:
         self.u_last = u
         return result
 
-
     def _limit(self, u: float) -> float:
         lim = self.config.u_limit
         return -lim if u < -lim else (lim if u > lim else u)
 
 
 def _probe(law: ControlLaw, x1: float, x2: float, r: float, dt: float) -> float:
-    """The output `law` would give now, without disturbing its state."""
+    """Return the output `law` would give now, without disturbing its state."""
     return copy.deepcopy(law).step(x1, x2, r, dt).u

@@ -95,7 +95,7 @@ SPECS: dict[str, tuple[str, float, float, str]] = {
 
 
 def combine(rule: str, eta_rls: float, eta_ctrl: float, ctrl_valid: bool) -> float:
-    """The evidence of one instant under `rule` (NaN: no evidence)."""
+    """Return the evidence of one instant under `rule` (NaN: no evidence)."""
     rls = eta_rls if math.isfinite(eta_rls) else math.nan
     ctrl = eta_ctrl if ctrl_valid and math.isfinite(eta_ctrl) else math.nan
     if rule == "rls":
@@ -110,7 +110,8 @@ def combine(rule: str, eta_rls: float, eta_ctrl: float, ctrl_valid: bool) -> flo
 
 class FaultDetector:
     """Feed `update(t, now, eta_rls, eta_ctrl, ctrl_valid)` per sample (or per batch of samples);
-    read `detected`, `level(now)`, `message(now)`."""
+    read `detected`, `level(now)`, `message(now)`.
+    """
 
     def __init__(self, config: DetectorConfig | None = None):
         self.config = config or DetectorConfig()

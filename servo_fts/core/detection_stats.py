@@ -116,7 +116,8 @@ def rls_evidence(y: np.ndarray, u_applied: np.ndarray, eta_hat: np.ndarray, dt: 
 
     Sample k is taken at t_k = k dt; the speed measured at t_k ended the sample whose applied
     voltage is u_applied[k-1] (the same pairing as joint_states: effort = the voltage of the
-    sample that ended with the measurement)."""
+    sample that ended with the measurement).
+    """
     rls = RlsEtaEstimator(dt=dt, decimation=window) if base is None else base
     n = y.size
     ts, er, ec = [], [], []
@@ -187,8 +188,9 @@ def simulate_evidence(spec: StatsSpec, progress: Callable[[int], None] | None = 
 
 
 def _plant_draws(spec: StatsSpec, rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
-    """The simulated plant's d_k and K_t per run; the laws and the RLS keep the nominal model (a
-    model error as identification leaves it: these two set the DC gain the RLS inverts)."""
+    """Return the simulated plant's d_k and K_t per run; the laws and the RLS keep the nominal model (a
+    model error as identification leaves it: these two set the DC gain the RLS inverts).
+    """
     from servo_fts.core.plant import PMSParams
 
     p, s = PMSParams(), spec.plant_spread
@@ -213,7 +215,8 @@ def replay(ev: Evidence, config: DetectorConfig) -> tuple[list[float], float]:
     """Feed one run's evidence to a FaultDetector.
 
     Returns (sample times of the false alarms, sample time at which the fault was detected: nan
-    if never, -inf if the detector was already in alarm when the fault came)."""
+    if never, -inf if the detector was already in alarm when the fault came).
+    """
     det = FaultDetector(config)
     false_alarms: list[float] = []
     hit = math.nan
@@ -283,10 +286,11 @@ def summarise(spec: StatsSpec, evidence: list[Evidence], kinds: tuple[str, ...] 
 
 def choose_threshold(curve: Curve, kind: str = "monitor", max_rate: float = 0.0,
                      detect_eta: float = 0.3) -> dict[str, Any] | None:
-    """The shipped threshold: the middle of the widest run of consecutive grid thresholds that are
+    """Return the shipped threshold: the middle of the widest run of consecutive grid thresholds that are
     both quiet (false-alarm rate <= max_rate per hour) and sharp (no missed fault of degree >=
     detect_eta), so that it keeps a margin to both kinds of error (model error moves the
-    estimate, and so both edges, by ~0.045 per 5 % of d_k or K_t). None if no threshold is both."""
+    estimate, and so both edges, by ~0.045 per 5 % of d_k or K_t). None if no threshold is both.
+    """
     rows = sorted((r for r in curve.rows if r["detector"] == kind), key=lambda r: r["threshold"])
 
     def good(r: dict[str, Any]) -> bool:

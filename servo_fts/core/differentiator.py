@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Estimators of x2 = d(omega)/dt from the measured speed (erratum 7: the rig measures speed only).
 
 Every law needs the speed derivative; it is part of the controller, chosen by name:
@@ -54,7 +68,7 @@ class FilteredDerivative:
         self.value = dy
 
     def update(self, y: float, dt: float | None = None) -> float:
-        """The estimate after sample `y`, taken `dt` s (default: the nominal period) after the last."""
+        """Return the estimate after sample `y`, taken `dt` s (default: the nominal period) after the last."""
         a = self._a
         if dt is None:
             dt = self._dt
@@ -85,7 +99,7 @@ class LevantDifferentiator:
         self.value = dy
 
     def update(self, y: float, dt: float | None = None) -> float:
-        """The estimate after sample `y`, taken `dt` s (default: the nominal period) after the last."""
+        """Return the estimate after sample `y`, taken `dt` s (default: the nominal period) after the last."""
         if dt is None:
             dt = self._dt
         if self._z0 is None:

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Thesis-style figures of speed-control runs (matplotlib, Agg backend, PNG files).
 
 Works on anything that carries time series: a `SimResult`, or a plain mapping of equal-length
@@ -28,7 +42,7 @@ PANELS = ("speed", "control", "surface", "phase", "eta")
 
 
 def as_traces(obj: Any) -> dict[str, np.ndarray]:
-    """A dict of float arrays from a SimResult (via as_dict) or a mapping; checks t, y, u."""
+    """Return a dict of float arrays from a SimResult (via as_dict) or a mapping; checks t, y, u."""
     d = obj.as_dict() if hasattr(obj, "as_dict") else dict(obj)
     out = {k: np.asarray(v, dtype=float) for k, v in d.items() if v is not None and np.ndim(v) == 1}
     missing = [k for k in REQUIRED if k not in out]

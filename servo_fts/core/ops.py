@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The few numeric operations the laws are written against, for one loop or for a batch.
 
 A law's `step` is one piece of code for both paths: it calls `ops.sign`, `ops.where`, ... on its
@@ -42,7 +56,7 @@ class ScalarOps:
 
     @staticmethod
     def check_finite(x: float, what: str) -> None:
-        """A non-finite state stops a single loop; in a batch the run shows as diverged instead."""
+        """Return a non-finite state stops a single loop; in a batch the run shows as diverged instead."""
         if not math.isfinite(x):
             raise FloatingPointError(f"{what}: control state became non-finite")
 

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Precision Modular Servo (PMS) plant: the speed model of thesis eq. 2.9-2.17.
 
 The motor is simulated in physical coordinates z = [omega (rad/s), i (A)]:
@@ -77,7 +91,7 @@ class PMSParams:
         return self.K_amp * self.K_t * RPM_PER_RAD_S / (d * self.R + self.K_t * self.K_b)
 
     def damping_for_dc_gain(self, gain_rpm_per_volt: float) -> float:
-        """The total viscous damping (N m s/rad) that gives this steady-state gain (the inverse)."""
+        """Return the total viscous damping (N m s/rad) that gives this steady-state gain (the inverse)."""
         return (self.K_amp * self.K_t * RPM_PER_RAD_S / gain_rpm_per_volt - self.K_t * self.K_b) / self.R
 
 
@@ -134,7 +148,8 @@ def discretize(p: PMSParams, faults: FaultState, dt: float) -> tuple[np.ndarray,
 def actuator_output(u_cmd: float, p: PMSParams, faults: FaultState, ops: Ops = SCALAR) -> float:
     """Voltage that reaches the amplifier: saturation, actuator fault (eq. 3.39), dead-zone.
 
-    Through `ops` (servo_fts.core.ops), so the batch simulator applies it to arrays of runs."""
+    Through `ops` (servo_fts.core.ops), so the batch simulator applies it to arrays of runs.
+    """
     u = ops.clip(u_cmd, -p.u_max, p.u_max)
     u = faults.actuator_effectiveness * u + (1.0 - faults.actuator_effectiveness) * faults.actuator_bias
     return ops.where(ops.abs(u) <= p.dead_zone, 0.0, u - ops.copysign(p.dead_zone, u))
@@ -286,7 +301,7 @@ class SpeedSensor:
         return float(value)
 
     def raw(self, speed_rpm: float, faults: FaultState) -> float:
-        """The tacho signal before filtering, with the sensor fault and noise."""
+        """Return the tacho signal before filtering, with the sensor fault and noise."""
         if faults.sensor_stuck is not None:
             return faults.sensor_stuck
         return faults.sensor_gain * speed_rpm + faults.sensor_bias + self._next_noise()

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Plant parameters from a file or the command line, for the tools that take "a plant".
 
 A plant file is what `identify --out` writes ({plant: {J_t: ..., d_k: ...}, fit: {...}}) or a
@@ -34,7 +48,7 @@ def plant_from_mapping(values: Any, base: PMSParams | None = None, where: str = 
 
 
 def read_plant_file(path: str | Path, base: PMSParams | None = None) -> PMSParams:
-    """The plant of an `identify --out` file (its `plant:` section) or of a flat mapping."""
+    """Return the plant of an `identify --out` file (its `plant:` section) or of a flat mapping."""
     doc = read_yaml_bounded(path, "plant file")
     if isinstance(doc, dict) and "plant" in doc:
         return plant_from_mapping(doc["plant"], base)

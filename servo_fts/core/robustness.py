@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Robustness sweeps: how often does each law hold its set point over a set of uncertainties?
 
 A sweep file (YAML, see config/robustness_default.yaml) names the laws, the gain set, the base
@@ -104,7 +118,7 @@ class Axis:
         return Axis(key, kind, (), lo, hi, points)
 
     def grid(self) -> np.ndarray:
-        """The axis coordinates on a grid (factors for a relative axis)."""
+        """Return the axis coordinates on a grid (factors for a relative axis)."""
         if self.kind == "values":
             return np.array(self.values)
         pts = np.round(np.linspace(self.low, self.high, self.points), 12)  # 0.8, not 0.7999999999999999
@@ -322,7 +336,8 @@ class SweepResult:
 def run_sweep(sweep: Sweep, executor: Executor | None = None, chunk_runs: int = 1024,
               progress: Callable[[int], None] | None = None) -> SweepResult:
     """Every law over the sweep's points. All laws' chunks go to `executor` at once; the chunks, and
-    so the numbers, do not depend on it."""
+    so the numbers, do not depend on it.
+    """
     specs = {law: sweep.spec(law) for law in sweep.laws}
     chunks = {law: chunk_specs(spec, chunk_runs) for law, spec in specs.items()}
     if executor is None:

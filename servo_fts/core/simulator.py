@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Deterministic, lock-step closed-loop simulation of a `Scenario`.
 
 Sample k at t_k = k dt: the sensor reads the plant, the controller computes u_k from it, the
@@ -52,7 +66,8 @@ class SimResult:
 
 def simulate(sc: Scenario, model: PMSParams | None = None) -> SimResult:
     """Run `sc`. `model`: the plant the controller's laws are built on, when it is not `sc.plant`
-    (a model error; the ROS controller node, for one, models the default `PMSParams`)."""
+    (a model error; the ROS controller node, for one, models the default `PMSParams`).
+    """
     dt = sc.dt
     n = sc.n_steps
     plant = PMSPlant(sc.plant, dt, sc.faults.state_at(0.0))

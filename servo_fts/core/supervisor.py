@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Loss-of-control supervision: when a law stops controlling, say so and hand over (or stop).
 
 The model is ros2_control's fallback controllers: the controller runs a primary law; when the
@@ -43,7 +57,7 @@ DRIVES_SIGMA_DOT = ("pid_sosmc", "adftsmc2")
 
 
 def driven_variable(law: str, s: float, s_dot: float) -> float:
-    """The sliding variable `law` drives to zero, from its (sigma, sigma_dot) outputs."""
+    """Return the sliding variable `law` drives to zero, from its (sigma, sigma_dot) outputs."""
     return s_dot if law in DRIVES_SIGMA_DOT else s
 
 
@@ -154,7 +168,7 @@ class Supervisor:
         self.events: list[tuple[float, Mode, str]] = []
 
     def rearm(self, has_fallback: bool | None = None) -> None:
-        """A person chose a law again: supervise it from scratch."""
+        """Return a person chose a law again: supervise it from scratch."""
         if has_fallback is not None:
             self.has_fallback = has_fallback
         self.mode = Mode.PRIMARY
@@ -196,7 +210,7 @@ class SupervisedController:
         return self.supervisor.mode
 
     def rearm(self) -> None:
-        """The configured law was chosen again (a parameter change, an activation)."""
+        """Return the configured law was chosen again (a parameter change, an activation)."""
         self.supervisor.rearm(self._has_fallback())
 
     def step(self, t: float, y_rpm: float, r_rpm: float, dt: float | None = None) -> ControlOutput:

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Gain tuning: the gains of one law that minimise a step-response cost averaged over a robustness set.
 
 The cost of one run (all terms dimensionless, from `servo_fts.core.metrics` on the measured speed):
@@ -88,7 +102,7 @@ class CostWeights:
 
 
 def cost_terms(m: Metrics, u_limit: float, duration: float) -> dict[str, float]:
-    """The unweighted terms of one run's cost (dimensionless)."""
+    """Return the unweighted terms of one run's cost (dimensionless)."""
     r = max(abs(m.setpoint), 1.0)
     lim = u_limit * (1.0 - 1e-6)
     return {
@@ -110,7 +124,7 @@ def run_cost(m: Metrics, u_limit: float, duration: float, weights: CostWeights =
 
 
 def trace_cost(t, r, y, u, u_limit: float, weights: CostWeights = CostWeights()) -> float:
-    """The cost of one run given as traces (a simulated run, or one read from a bag)."""
+    """Return the cost of one run given as traces (a simulated run, or one read from a bag)."""
     t, y, u = np.asarray(t, float), np.asarray(y, float), np.asarray(u, float)
     if not (np.all(np.isfinite(y)) and np.all(np.isfinite(u))):
         return FAIL_COST
@@ -170,7 +184,8 @@ class RobustnessSpec:
 
     def draw(self, nominal: PMSParams, n: int, seed: int) -> list[Case]:
         """n cases: set points and etas cycled (every combination appears as evenly as n allows),
-        J_t, d_k, d_magnet uniform within their spreads, one noise seed per case."""
+        J_t, d_k, d_magnet uniform within their spreads, one noise seed per case.
+        """
         rng = np.random.default_rng(seed)
         ns = len(self.setpoints)
         out = []
@@ -227,7 +242,8 @@ def _case_cost_packed(job: tuple[Setting, Any, Case]) -> float:
 
 def _pool(workers: int, executor: Executor | None) -> tuple[int, Executor | None, bool]:
     """(workers, the executor to map over, whether it is ours to shut down): the given executor,
-    else a local process pool for more than one worker, else none (run in this process)."""
+    else a local process pool for more than one worker, else none (run in this process).
+    """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers: must be an integer >= 1, got {workers!r}")
     if executor is not None:
@@ -278,7 +294,8 @@ class ScalarEvaluator:
 class BatchEvaluator:
     """Every (gains, case) pair as one run of `servo_fts.core.batch.simulate_batch`, in chunks over
     an executor (a local process pool by default); the cost of each run is `trace_cost` of its
-    recorded r, y, u, exactly as for the scalar path."""
+    recorded r, y, u, exactly as for the scalar path.
+    """
 
     name = "batch"
 
@@ -327,7 +344,8 @@ EVALUATORS = ("auto", "batch", "scalar")
 
 def make_evaluator(kind: str = "auto", workers: int = 2) -> ScalarEvaluator | BatchEvaluator:
     """`batch` (the vectorised simulator), `scalar` (`simulate` per run) or `auto` (batch when it
-    imports, else scalar)."""
+    imports, else scalar).
+    """
     if kind not in EVALUATORS:
         raise ValueError(f"evaluator: unknown {kind!r}, expected one of {EVALUATORS}")
     if kind == "scalar":
@@ -566,7 +584,8 @@ class TuneResult:
 
 def gain_check(opts: TuneOptions, plant: PMSParams, gains: Any) -> str:
     """'' when the controller node accepts `gains` (its `gain_check`: hold the model it uses at
-    this rate, servo_fts.core.supervisor.check_gains), else why not."""
+    this rate, servo_fts.core.supervisor.check_gains), else why not.
+    """
     from servo_fts.core.supervisor import check_gains
 
     model = PMSParams() if opts.model == "default" else plant
@@ -626,10 +645,11 @@ def score(opts: TuneOptions, plant: PMSParams, candidates: dict[str, Any], evalu
 
 
 def params_file_text(law: str, gains: Any, opts: TuneOptions, header: Sequence[str] = ()) -> str:
-    """A ROS 2 params file for the controller node: controller_type and <law>.<gain>, nothing else, so
+    """Return a ROS 2 params file for the controller node: controller_type and <law>.<gain>, nothing else, so
     that it is also a gain set (`experiment --gain-set`, the node's `gain_set`), which holds gains
     only; the rate and output limit it was tuned for are stated in the header (the node's rate_hz
-    and u_limit parameters)."""
+    and u_limit parameters).
+    """
     import yaml
 
     values = {}

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """`analyze`: metrics, comparison tables and thesis-style figures from recorded bags (offline).
 
     analyze BAG [BAG ...] [-o out/analysis] [--no-figures] [--sim]
@@ -77,7 +91,8 @@ def _align(x1: np.ndarray, rpm: np.ndarray) -> int | None:
     """Offset `off` with controller_signals[i] answering joint_states[i + off] (x1 == that speed).
 
     Either topic may lack messages at the start (recorded after the loop started), so candidate
-    offsets come from matching speed values, and the one most samples agree with wins."""
+    offsets come from matching speed values, and the one most samples agree with wins.
+    """
     if x1.size == 0 or rpm.size == 0:
         return None
     votes: dict[int, int] = {}
@@ -99,7 +114,8 @@ def _align(x1: np.ndarray, rpm: np.ndarray) -> int | None:
 
 def _match_by_value(x1: np.ndarray, rpm: np.ndarray, stamp: np.ndarray, sig_log: np.ndarray) -> np.ndarray:
     """Time of each controller output = stamp of the joint_states whose speed it used; outputs
-    without a recorded input get their receive time, shifted by the median input-to-output delay."""
+    without a recorded input get their receive time, shifted by the median input-to-output delay.
+    """
     lookup = {float(v): j for j, v in enumerate(rpm) if np.isfinite(v)}
     idx = np.array([lookup.get(float(v), -1) for v in x1], dtype=np.int64)
     ok = idx >= 0
@@ -199,7 +215,8 @@ def _legacy_fault_times(events: list[Any], pub_ns: np.ndarray, js_pub_ns: np.nda
     The driver's executor is single-threaded: the set_parameters service (which publishes the
     parameter event) runs to the end before the next step, and that step applies the change at
     its top: the first joint_states published after the event, minus one period - unless
-    `fault.at` (set before or with it) is later."""
+    `fault.at` (set before or with it) is later.
+    """
     out: list[float] = []
     at = -1.0
     for msg, t_pub in zip(events, pub_ns, strict=False):
@@ -224,7 +241,7 @@ def _param(exp: dict[str, Any], node: str, name: str, default: Any) -> Any:
 
 
 def _retime(sc: Any, fault_times: list[float]) -> Any:
-    """The scenario with its step fault events moved to the times they were really applied."""
+    """Return the scenario with its step fault events moved to the times they were really applied."""
     evs = list(sc.faults.events)
     steps = [i for i, e in enumerate(evs) if e.ramp_s == 0.0]
     if not steps or len(fault_times) < len(steps):
@@ -355,7 +372,7 @@ def metrics_of_run(run: Run) -> dict[str, float]:
 
 
 def simulate_run(run: Run) -> tuple[dict[str, np.ndarray], dict[str, float]]:
-    """The core simulator on the run's scenario (event times as applied): traces and metrics."""
+    """Return the core simulator on the run's scenario (event times as applied): traces and metrics."""
     from servo_fts.core.metrics import metrics_of
     from servo_fts.core.simulator import simulate
 

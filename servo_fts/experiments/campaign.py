@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The chapter-5 campaign through the nodes: laws x set points {1200, 1800} x eta {0, .5, .8, 1},
 step at t = 0, constant eta, 2 s at 1 kHz, each run through freshly launched nodes in lock-step,
 one bag per run, with a progress bar; then `analyze` over the good ones. A run that stays

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """`experiment`: run one scripted experiment against the nodes and record it.
 
     experiment --scenario exp.yaml -o out/run1            # against running nodes
@@ -79,10 +93,11 @@ def _change_state(node: Any, ex: Any, remote: str, transition: int, check: Any) 
 
 
 def _diag_senders(rec: Any) -> set[str]:
-    """The servo_fts nodes the recorder has received /diagnostics from since its last subscription.
+    """Return the servo_fts nodes the recorder has received /diagnostics from since its last subscription.
 
     A writer only sends once its own participant has discovered the reader; a node's /diagnostics
-    arriving after every subscription of the recorder existed shows that for that node."""
+    arriving after every subscription of the recorder existed shows that for that node.
+    """
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.serialization import deserialize_message
 
@@ -333,7 +348,8 @@ def run_launched(spec: ExperimentSpec, out: str | Path, attempts: int = 3, **kw:
     """`run_experiment(launch=True)`, repeated (up to `attempts`) while the recording missed part
     of a lock-step loop (joint_states or controller_signals short of one per sample). When every
     attempt came out incomplete, the last bag is renamed `<out>.incomplete` and BagError raised:
-    an incomplete run is never kept under the name of a good one, nor analysed."""
+    an incomplete run is never kept under the name of a good one, nor analysed.
+    """
     from servo_fts.experiments.analyze import load_run
 
     n = spec.scenario.n_steps

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Start servo_fts nodes for one run (`experiment --launch`, the campaign) with generated params files.
 
 The processes themselves are servo_fts.processes.NodeProcess: own process groups, and they die
@@ -21,7 +35,7 @@ NODES = ("driver", "controller", "eta_monitor")
 
 
 def node_command(name: str, params_file: Path) -> list[str]:
-    """A servo_fts node run with this interpreter and this checkout, parameters from a file."""
+    """Return a servo_fts node run with this interpreter and this checkout, parameters from a file."""
     return [sys.executable, "-m", f"servo_fts.nodes.{name}", "--ros-args", "--params-file", str(params_file)]
 
 

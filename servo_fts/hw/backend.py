@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The driver's `serial` backend: the PMS through a DAQ bridge speaking protocol v1 (docs/serial.md).
 
 Each `step(u)` is one request/reply exchange: SET_VOLTAGE with the command converted to the
@@ -69,7 +83,8 @@ def _name(enum, value: int) -> str:
 
 def _bad_hello_fields(ack: wire.HelloAck) -> str:
     """Why a HELLO_ACK cannot be trusted ('' if it can): these values size the output clamp,
-    the safety bound and the position scale."""
+    the safety bound and the position scale.
+    """
     bad = []
     if not (math.isfinite(ack.u_limit_v) and ack.u_limit_v > 0):
         bad.append(f"u_limit_v={ack.u_limit_v!r}")
@@ -203,7 +218,8 @@ class SerialBackend:
     def set_faults(self, faults: FaultState) -> None:
         """Actuator and sensor faults are injected host-side on the wire values (as in the sim);
         the component fault eta is the physical magnet load and cannot be injected (ignored,
-        see health()['eta_ignored'])."""
+        see health()['eta_ignored']).
+        """
         self.faults = faults
 
     def close(self) -> None:
@@ -223,16 +239,18 @@ class SerialBackend:
 
     def disarm(self, reason: str = "disarm() requested") -> None:
         """0 V and disarmed now (ESTOP frame to the bridge), without latching an e-stop: the
-        driver's deactivate. Steps only read until `arm()`."""
+        driver's deactivate. Steps only read until `arm()`.
+        """
         self._lose_arm(reason)
         if self.state == "up":
             self._request(wire.MsgType.ESTOP, None)
             self.c["estops_sent"] += 1
 
     def arm(self) -> bool:
-        """The operator's action: clear the e-stop latch and ARM the bridge. True when the bridge
+        """Return the operator's action: clear the e-stop latch and ARM the bridge. True when the bridge
         reports ARMED. Refused (False, latched again) while the bridge's e-stop input is held,
-        and False while the link is down (nothing arms later by itself)."""
+        and False while the link is down (nothing arms later by itself).
+        """
         self._estop_latched = False
         self.estop_reason = ""
         if self.state != "up":

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Rig calibration from one recorded step response: load inertia J_t, load damping d_k, tacho scale.
 
 Pure numpy (plus the core's actuator model); `servo_fts.core.identify` and the `identify` CLI
@@ -31,7 +45,8 @@ class CalibrationResult:
 
 def _response(t: np.ndarray, u: np.ndarray, p_m: float, p_e: float) -> tuple[np.ndarray, np.ndarray]:
     """Unit-DC-gain p_m p_e / ((s+p_m)(s+p_e)) driven by u held between samples (exact ZOH,
-    modal form), from rest; and the free mechanical mode exp(-p_m (t - t0))."""
+    modal form), from rest; and the free mechanical mode exp(-p_m (t - t0)).
+    """
     c = p_m * p_e / (p_e - p_m)
     dt = np.diff(t)
     am, ae = np.exp(-p_m * dt), np.exp(-p_e * dt)

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """A PMS DAQ bridge emulated on a pseudo-terminal, speaking protocol v1 (docs/serial.md).
 
 The emulated rig is the core's `PMSPlant` and the tacho noise of `SpeedSensor.raw`; the bridge
@@ -193,7 +207,7 @@ class BridgeEmulator:
 
     @property
     def path(self) -> str:
-        """What a host opens: the --link symlink if given, else the current slave device."""
+        """Return what a host opens: the --link symlink if given, else the current slave device."""
         if self.link is not None:
             return self.link
         return self.slave_path if self.slave_path is not None else ""

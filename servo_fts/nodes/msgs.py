@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Message helpers shared by the nodes: QoS, stamps, diagnostics, the self-describing signal array."""
 
 from __future__ import annotations
@@ -46,7 +60,7 @@ FAULT_STATUS = "servo_fts: fault"
 
 
 def command_msg() -> JointState:
-    """A voltage_command to reuse: effort[0] = V, header.stamp = the answered sample's stamp."""
+    """Return a voltage_command to reuse: effort[0] = V, header.stamp = the answered sample's stamp."""
     msg = JointState()
     msg.name = [JOINT_NAME]
     msg.effort = [0.0]
@@ -54,7 +68,7 @@ def command_msg() -> JointState:
 
 
 def worst(*levels: int) -> int:
-    """The most severe of diagnostic levels (STALE counts as worse than WARN, not than ERROR)."""
+    """Return the most severe of diagnostic levels (STALE counts as worse than WARN, not than ERROR)."""
     order = {OK: 0, WARN: 1, STALE: 2, ERROR: 3}
     return max(levels, key=lambda lv: order.get(lv, 3))
 
@@ -92,7 +106,7 @@ def signals_msg(values: Sequence[float]) -> Float64MultiArray:
 
 
 def new_signals_msg() -> Float64MultiArray:
-    """A signals message to reuse: the layout once, data sized; fill with `set_signals`."""
+    """Return a signals message to reuse: the layout once, data sized; fill with `set_signals`."""
     msg = signals_msg([0.0] * len(SIGNAL_FIELDS))
     return msg
 

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """ROS parameters from the core's dataclass specs, and a Node that names the parameter in every refusal.
 
 Every spec'd float field of a core dataclass (see servo_fts.core.params) becomes a DOUBLE
@@ -80,7 +94,7 @@ class ManagedNode(NamedRefusalMixin, LifecycleNode):
         return self.rt_priority
 
     def apply_realtime(self) -> None:
-        """The executable's process only (runtime.run_node): SCHED_FIFO for its threads (servo_fts.nodes.rt)."""
+        """Return the executable's process only (runtime.run_node): SCHED_FIFO for its threads (servo_fts.nodes.rt)."""
         from servo_fts.nodes.rt import set_realtime
 
         self.scheduler = set_realtime(self.rt_priority)
@@ -106,7 +120,7 @@ def descriptor(description: str, ptype: int, low: float | None = None, high: flo
 
 
 def _coerce_override(node: Node, name: str, ptype: int) -> None:
-    """An integer in a params file / `:=` override for a DOUBLE parameter becomes a double (30 -> 30.0)."""
+    """Return an integer in a params file / `:=` override for a DOUBLE parameter becomes a double (30 -> 30.0)."""
     ov = node._parameter_overrides.get(name)
     if ov is not None and ptype == ParameterType.PARAMETER_DOUBLE and ov.type_ == Parameter.Type.INTEGER:
         node._parameter_overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(ov.value))

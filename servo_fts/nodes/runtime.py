@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """What every node executable shares: a clean start (user errors in one line) and a clean stop.
 
 `run_node(factory)` is the body of each node's `main`; `spin(nodes)` runs nodes until SIGINT or
@@ -36,7 +50,7 @@ _MAX_ERROR = 300  # characters of an error message shown (a params file can make
 
 
 def one_line(exc: BaseException | str) -> str:
-    """The first line of an error, bounded: never an unbounded value on the user's terminal."""
+    """Return the first line of an error, bounded: never an unbounded value on the user's terminal."""
     text = re.sub(r",? at /\S+:\d+", "", str(exc)).strip().splitlines()  # rcl's C source locations
     line = text[0] if text else type(exc).__name__
     return line if len(line) <= _MAX_ERROR else line[:_MAX_ERROR] + "..."
@@ -48,7 +62,7 @@ _STOP_POLL_S = 0.1  # longest a stop request waits for the executor to return (s
 
 
 def make_executor(multithreaded: bool = False):
-    """The executor every node process spins on (docs/ros.md, "CPU and executor").
+    """Return the executor every node process spins on (docs/ros.md, "CPU and executor").
 
     rclpy's EventsExecutor (C++ event queue and timer manager, no wait set rebuilt per callback)
     by default: it cuts a 1 kHz node's CPU to less than half of the SingleThreadedExecutor's.

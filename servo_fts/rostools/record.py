@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """`record`: record servo_fts topics to a rosbag2 MCAP bag.
 
     record [-o BAG] [--topics joint_states,voltage_command,...] [--duration S] [--overwrite]
@@ -85,7 +99,8 @@ class Recorder:
     """Record `topics` into the bag at `path` from an rclpy context (rclpy.init done by the caller).
 
     start() subscribes and starts the threads; stop() takes what is left, finishes the bag and
-    returns statistics. Runs its own node; do not add that node to an executor."""
+    returns statistics. Runs its own node; do not add that node to an executor.
+    """
 
     def __init__(self, path: str | Path, topics: list[str] | None = None, *, overwrite: bool = False,
                  experiment: dict[str, Any] | None = None, chunk_size: int = DEFAULT_CHUNK_SIZE,
@@ -118,7 +133,7 @@ class Recorder:
 
     # -- setup -----------------------------------------------------------------------------
     def _subscribe(self, t: str) -> Any:
-        """A raw subscription to `t` with the type and QoS its publishers offer; None while it has none."""
+        """Return a raw subscription to `t` with the type and QoS its publishers offer; None while it has none."""
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
         infos = self.node.get_publishers_info_by_topic(t)
@@ -150,7 +165,7 @@ class Recorder:
 
     @property
     def failed(self) -> BaseException | None:
-        """The error that stopped the recording (a failed write), or None while it runs."""
+        """Return the error that stopped the recording (a failed write), or None while it runs."""
         return self._error
 
     def wait_matched(self, topics: list[str] | None = None, timeout: float = 5.0) -> bool:
@@ -278,14 +293,15 @@ class Recorder:
 
     # -- the end ----------------------------------------------------------------------------
     def set_events(self, events: dict[str, Any]) -> None:
-        """What actually happened when (stored at the end as metadata "servo_fts.events")."""
+        """Return what actually happened when (stored at the end as metadata "servo_fts.events")."""
         self.writer.events = events
 
     def stop(self) -> RecordStats:
         """Take everything still queued in the subscriptions, finish the bag, return statistics.
 
         After a failed write the file is left as it is (its complete chunks are on disk, for
-        `reindex`) and BagError says what happened."""
+        `reindex`) and BagError says what happened.
+        """
         self._stop.set()
         if self._take_thread is not None:
             self._take_thread.join()

@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """rclpy helpers shared by record, replay, experiment and the test harness.
 
 * `split_ros_args` / `init_ros`: a tool's own options parsed strictly (a misspelt one is an error),
@@ -54,7 +68,7 @@ def shutdown_ros() -> None:
 
 
 def stop_event_on_signals() -> threading.Event:
-    """An Event set by SIGINT/SIGTERM (main thread only)."""
+    """Return an Event set by SIGINT/SIGTERM (main thread only)."""
     stop = threading.Event()
 
     def handler(signum: int, frame: Any) -> None:
@@ -69,7 +83,8 @@ class ParamClient:
     """get/set/describe parameters of remote nodes through their rcl_interfaces services.
 
     With `executor` the calls spin it until their answer arrives (the caller's thread owns it);
-    without, another thread is spinning the node and the calls only wait."""
+    without, another thread is spinning the node and the calls only wait.
+    """
 
     def __init__(self, node: Any, executor: Any = None):
         self.node = node
@@ -162,7 +177,7 @@ def _params(values: dict[str, Any]) -> list[Any]:
 
 
 def msg_class(typename: str) -> Any:
-    """The rclpy message class of `typename` ('pkg/msg/Type')."""
+    """Return the rclpy message class of `typename` ('pkg/msg/Type')."""
     import importlib
 
     pkg, _, name = typename.rpartition("/")

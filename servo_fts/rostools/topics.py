@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The topics of a servo_fts experiment, their types and the QoS they are recorded with."""
 
 from __future__ import annotations
@@ -75,7 +89,7 @@ def qos_dict(history: str = "keep_last", depth: int = 10, reliability: str = "re
 
 
 def default_offered_qos(topic: str) -> dict[str, Any]:
-    """What the servo_fts nodes (and rclpy defaults) offer on `topic`, for bags we synthesise."""
+    """Return what the servo_fts nodes (and rclpy defaults) offer on `topic`, for bags we synthesise."""
     if topic == "/clock":
         return qos_dict(depth=1, reliability="best_effort")
     if topic == "/parameter_events":
@@ -86,7 +100,7 @@ def default_offered_qos(topic: str) -> dict[str, Any]:
 
 
 def qos_profile_to_dict(qos: Any) -> dict[str, Any]:
-    """An rclpy QoSProfile (e.g. from get_publishers_info_by_topic) in the rosbag2 v9 form."""
+    """Return an rclpy QoSProfile (e.g. from get_publishers_info_by_topic) in the rosbag2 v9 form."""
 
     def dur(d: Any) -> dict[str, int]:
         ns = int(getattr(d, "nanoseconds", 0))

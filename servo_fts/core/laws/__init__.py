@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The control laws, one module each, behind one registry.
 
 `LAWS` maps each `controller_type` name to its class and gains dataclass; `make_law` builds
@@ -71,7 +85,7 @@ def make_regressor(kind: str, params: PMSParams) -> FaultRegressor:
 
 
 def make_law(name: str, gains: Any, params: PMSParams, u_limit: float = 2.5) -> ControlLaw:
-    """A law of type `name` with `gains`, modelled on the nominal (eta = 0) plant `params`."""
+    """Return a law of type `name` with `gains`, modelled on the nominal (eta = 0) plant `params`."""
     entry = law_entry(name)
     if not isinstance(gains, entry.gains):
         raise ValueError(f"{name}: gains must be {entry.gains.__name__}, got {type(gains).__name__}")

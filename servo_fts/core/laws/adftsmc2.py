@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """PID-surface adaptive dynamic second-order fault-tolerant SMC (ADFTSMC-2), thesis §4.2.
 
     sigma      = kp int(e) + ki int(int(e)) + kd e + H int(u)             (4.29-4.32)
@@ -76,7 +90,8 @@ class ADFTSMC2(ControlLaw):
     def _coefficients(self, x1: float, x2: float, e: float, sg: float, sigma_dot0: float,
                       phi: float) -> tuple[float, float, float]:
         """(a, b_eq, b_sw) of u' = -a u + b_eq + b_sw for the current sample, given
-        sigma_dot0 = kp e + ki int(e) + kd x2 (sigma_dot without H u) and phi = phi(x1, x2)."""
+        sigma_dot0 = kp e + ki int(e) + kd x2 (sigma_dot without H u) and phi = phi(x1, x2).
+        """
         gn = self.gains
         eta = self._eta_hat
         a = gn.p1 + gn.kd * (self.model.g + eta * self.regressor.psi) / gn.H

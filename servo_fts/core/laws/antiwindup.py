@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Anti-windup as a named strategy, shared by the laws that integrate an error or a switching term.
 
 Like control_toolbox's AntiWindupStrategy, a law's gains carry `antiwindup`, one of
@@ -25,7 +39,7 @@ ANTIWINDUP: tuple[str, ...] = ("none", "conditional", "back_calculation")
 
 
 def antiwindup_field(default: str) -> Any:
-    """The `antiwindup` gain field (a validated string; see `check_antiwindup`)."""
+    """Return the `antiwindup` gain field (a validated string; see `check_antiwindup`)."""
     return field(default=default, metadata={"choices": ANTIWINDUP,
                                             "description": "anti-windup strategy: " + ", ".join(ANTIWINDUP)})
 
@@ -45,7 +59,8 @@ def integrand(strategy: str, rate: Any, push: Any, u: Any, limit: Any, back_gain
 
     rate: the derivative without anti-windup; push: its effect on u in sign (> 0: integrating
     raises u); u: the output before the limit; limit: the output limit (V);
-    back_gain: 1 / (T_t du/dstate), for back-calculation."""
+    back_gain: 1 / (T_t du/dstate), for back-calculation.
+    """
     if strategy == "none":
         return rate
     if strategy == "conditional":

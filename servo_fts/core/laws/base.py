@@ -1,3 +1,17 @@
+# Copyright 2026 servo_fts developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """What every control law shares: the step interface, its outputs, the fault regressor.
 
 A law maps the speed x1 (rpm), its derivative estimate x2 (rpm/s) and the reference r (rpm)
@@ -105,7 +119,8 @@ def project_eta(eta_hat: float, rate: float, enabled: bool, saturated: bool = Fa
 
     While the control is at its limit the model the estimator relies on (u acts on the plant as
     commanded) does not hold, and the tracking error would be read as a fault: adaptation is
-    frozen then (with projection enabled), so a saturated start-up does not raise eta_hat."""
+    frozen then (with projection enabled), so a saturated start-up does not raise eta_hat.
+    """
     if not enabled:  # an option, the same for every run of a batch
         return rate
     frozen = saturated | ((eta_hat <= 0.0) & (rate < 0.0)) | ((eta_hat >= 1.0) & (rate > 0.0))
