@@ -159,7 +159,7 @@ def bench_read(bag: Path) -> dict:
 
 
 def _template(msg: object, sentinels: list[float]) -> tuple[bytearray, list[int]]:
-    """rclpy's serialization of `msg` and where each sentinel float64 sits in it (to patch values in)."""
+    """Rclpy's serialization of `msg` and where each sentinel float64 sits in it (to patch values in)."""
     import struct
 
     from rclpy.serialization import serialize_message
@@ -227,8 +227,9 @@ def write_long_bag(path: Path, seconds: float, rate: float = 1000.0) -> int:
             d.pack_into(sig_t, off, v)
         w.write(ch["/joint_states"], ns, bytes(js_t))
         w.write(ch["/clock"], ns + 1, bytes(clk_t))
-        for i, (topic, value) in enumerate((("/applied_voltage", u), ("/setpoint_rpm", 1200.0),
-                                             ("/eta_hat", 0.5 + 1e-6 * k), ("/eta_hat_rls", 0.4))):
+        scalars = (("/applied_voltage", u), ("/setpoint_rpm", 1200.0), ("/eta_hat", 0.5 + 1e-6 * k),
+                   ("/eta_hat_rls", 0.4))
+        for i, (topic, value) in enumerate(scalars):
             d.pack_into(f_t, f_o[0], value)
             w.write(ch[topic], ns + 2 + i, bytes(f_t))
         w.write(ch["/voltage_command"], ns + 10, bytes(cmd_t))

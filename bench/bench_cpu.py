@@ -281,8 +281,8 @@ def classify(stack: str) -> str | None:
     if spin_at < 0:
         return "other (start-up, interpreter)"
     inner = frames[spin_at + 1:]
-    if any(k in f for f in inner for k in ("_publish_diagnostics", "_publish_status", "_on_diagnostics_timer",
-                                            "diagnostic_array")):
+    diagnostics = ("_publish_diagnostics", "_publish_status", "_on_diagnostics_timer", "diagnostic_array")
+    if any(k in f for f in inner for k in diagnostics):
         return "diagnostics"
     if any("Publisher.publish" in f for f in inner):
         return "publish: serialise + DDS write"

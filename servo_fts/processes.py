@@ -49,7 +49,7 @@ _TRAMPOLINE = (
 
 
 def package_env(extra: dict[str, str] | None = None) -> dict[str, str]:
-    """This environment with this checkout's servo_fts first on PYTHONPATH (for `python -m`)."""
+    """Return this environment with this checkout's servo_fts first on PYTHONPATH (for `python -m`)."""
     env = dict(os.environ)
     root = str(Path(servo_fts.__file__).resolve().parents[1])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")

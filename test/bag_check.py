@@ -38,7 +38,7 @@ def _nan_where_empty(seqs: list, joint: str, names: list[list[str]]) -> np.ndarr
 
 
 def _deserialize(raw: bytes, typename: str) -> object:
-    """rosbags' CDR deserializer, without its check against trailing bytes: rclpy's
+    """Rosbags' CDR deserializer, without its check against trailing bytes: rclpy's
     serialize_message (what the tests write with) leaves up to 8 bytes of padding after a message.
     """
     from servo_fts.bagfile.msgdefs import typestore

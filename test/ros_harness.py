@@ -260,7 +260,7 @@ class RosClient:
                             f"{node}/set_parameters_atomically")
 
     def describe_parameters(self, node: str, names: list[str], timeout: float = 10.0) -> dict[str, Any]:
-        """name -> rcl_interfaces/ParameterDescriptor (as `ros2 param describe`)."""
+        """Name -> rcl_interfaces/ParameterDescriptor (as `ros2 param describe`)."""
         return self._params(lambda: self.params.describe(node, names, timeout), f"{node}/describe_parameters")
 
     def get_parameters(self, node: str, names: list[str], timeout: float = 10.0) -> dict[str, Any]:

@@ -512,8 +512,7 @@ def test_user_values_are_never_replaced_by_defaults() -> None:
 @given(st.lists(st.text(alphabet=st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"),
                         max_size=12), max_size=5))
 def test_random_options_never_traceback(argv: list[str]) -> None:
-    """analyze and reindex (no ROS) on random option strings: exit 0/1/2 with a message, never a traceback."""
-
+    """Analyze and reindex (no ROS) on random option strings: exit 0/1/2 with a message, never a traceback."""
     import tempfile
 
     from servo_fts.bagfile import reindex as reindex_mod

@@ -149,7 +149,7 @@ def small_disk(request, tmp_path: Path):
 
 
 def test_full_disk_stops_the_recording_at_once_and_leaves_a_recoverable_bag(tmp_path: Path, env: dict, procs: list,
-                                                                              small_disk) -> None:
+                                                                            small_disk) -> None:
     import shutil
 
     mnt, wrap = small_disk

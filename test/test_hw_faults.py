@@ -85,7 +85,7 @@ def drive(be, seconds, u=U, until=None, dt=1e-3, min_steps=None):
 
 
 def healthy(emu, be):
-    """Drive until the link is clearly healthy (bounded: a loaded box may need a re-arm first)."""
+    """Step until the link is clearly healthy; bounded, a loaded box may need a while."""
     deadline = time.monotonic() + 2.0
     while True:
         samples = drive(be, 0.1, min_steps=50)
@@ -459,8 +459,8 @@ def test_bad_tacho_sample_does_not_poison_the_filter(rig, faults):
 # ---- HELLO_ACK validation (review item 3) ------------------------------------------------------
 
 @pytest.mark.parametrize(("field", "value"), [("u_limit_v", float("nan")), ("u_limit_v", float("inf")),
-                                            ("u_limit_v", 0.0), ("u_limit_v", -2.5),
-                                            ("heartbeat_timeout_ms", 0), ("sample_period_us", 0)])
+                                              ("u_limit_v", 0.0), ("u_limit_v", -2.5),
+                                              ("heartbeat_timeout_ms", 0), ("sample_period_us", 0)])
 def test_bad_hello_ack_is_rejected(tmp_path, field, value):
     emu = BridgeEmulator(EmulatorConfig(), link=str(tmp_path / "pms")).start()
     emu.hello_override = {field: value}

@@ -156,8 +156,8 @@ def test_outputs_carry_the_stamp_of_their_sample(ctx):
     f.run(0.1)
     m = f.msg()
     node._on_joint_states(m)
-    assert (node._u_msg.header.stamp.sec, node._u_msg.header.stamp.nanosec) == (m.header.stamp.sec,
-                                                                                 m.header.stamp.nanosec)
+    got = (node._u_msg.header.stamp.sec, node._u_msg.header.stamp.nanosec)
+    assert got == (m.header.stamp.sec, m.header.stamp.nanosec)
     sig = dict(zip(node._sig_msg.layout.dim[0].label.split(","), node._sig_msg.data, strict=True))
     assert sig["t_sample"] == pytest.approx(f.sample.t, abs=1e-9) and sig["dt"] == pytest.approx(1e-3)
 

@@ -28,7 +28,8 @@ from ament_pep257.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 PATHS = ["servo_fts", "test", "bench", "launch", "scripts", "setup.py"]
-HOUSE_STYLE = ["--add-ignore", "D213", "--add-select", "D212"]
+# A summary may run over two lines (the house style, see .flake8): D205, D400, D415 are not checked.
+HOUSE_STYLE = ["--add-ignore", "D213,D205,D400,D415", "--add-select", "D212"]
 
 
 @pytest.mark.linter

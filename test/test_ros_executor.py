@@ -59,7 +59,7 @@ def _call(client, srv_type, name: str, request, timeout: float = 10.0):
 
 
 @pytest.mark.parametrize("executor,stop_signal", [("events", signal.SIGINT), ("events", signal.SIGTERM),
-                                                   ("single", signal.SIGINT)])
+                                                  ("single", signal.SIGINT)])
 def test_managed_node_on_executor(tmp_path, executor, stop_signal):
     from lifecycle_msgs.msg import Transition
     from std_msgs.msg import Float64

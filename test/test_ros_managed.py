@@ -220,8 +220,8 @@ def test_signals_stop_cleanly_with_0v_first(tmp_path, how, sig, times):
 def test_background_job_and_bringup_stop_on_sigint(tmp_path):
     """A background job of a non-interactive shell starts with SIGINT ignored: it must still stop."""
     script = tmp_path / "job.sh"
-    script.write_text(f'{sys.executable} -m servo_fts.nodes.driver & echo $! > {tmp_path}/pid; wait $!; '
-                      f'echo rc=$? > {tmp_path}/rc\n')
+    script.write_text(f"{sys.executable} -m servo_fts.nodes.driver & echo $! > {tmp_path}/pid; wait $!; "
+                      f"echo rc=$? > {tmp_path}/rc\n")
     with RosHarness(tmp_path) as h:
         job = subprocess.Popen(["bash", str(script)], env=ros_env(h.domain), cwd=ROOT,
                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

@@ -189,7 +189,7 @@ def test_stamp_carries_rounded_nanoseconds_into_seconds():
 
 
 def test_param_set_setpoint_applies_even_when_equal_to_the_old_parameter_value(loop):
-    """param 800 -> topic sends 500 -> `param set setpoint_rpm 800`: the controller goes back to 800."""
+    """Param 800 -> topic sends 500 -> `param set setpoint_rpm 800`: the controller goes back to 800."""
     from std_msgs.msg import Float64
 
     def setpoint_now():

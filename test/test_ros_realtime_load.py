@@ -48,7 +48,7 @@ CATCH_S = 0.5  # s from the speed leaving +-100 rpm to the ERROR naming the loss
 
 
 def busy_cores(n: int = 2) -> list[subprocess.Popen]:
-    """n processes that each keep a core busy (the load generator), at the same priority as the nodes."""
+    """N processes that each keep a core busy (the load generator), at the same priority as the nodes."""
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
 
 

@@ -77,5 +77,5 @@ def test_gain_change_is_applied_whole_at_the_next_period(loop):
     assert kp and all(k == pytest.approx(0.002) for k in kp_before)
     assert all(k == pytest.approx(0.004) for k in kp_after)
     jumps = [abs(b[2] - a[2]) for a, b in zip(drv.trace[k_set - 50:k_set + 50], drv.trace[k_set - 49:k_set + 51],
-                                               strict=True)]
+                                              strict=True)]
     assert max(jumps) < MAX_JUMP_V

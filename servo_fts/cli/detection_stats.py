@@ -108,8 +108,8 @@ def summary_markdown(spec: StatsSpec, curve: Curve, chosen: dict | None, elapsed
     ]
     for kind in DETECTORS:
         rows = [r for r in curve.rows if r["detector"] == kind]
-        lines.append(f"| {kind} | " + " | ".join(f"{r['false_alarms_per_hour']:.1f} ({r['false_alarms']})"
-                                                  for r in rows) + " |")
+        cells = " | ".join(f"{r['false_alarms_per_hour']:.1f} ({r['false_alarms']})" for r in rows)
+        lines.append(f"| {kind} | {cells} |")
     lines += ["", "Missed detections (of runs; a fault not flagged within "
               f"{spec.after_fault:g} s), by threshold, over eta >= 0.3:", "",
               "| detector | " + " | ".join(f"{t:g}" for t in spec.thresholds) + " |",

@@ -218,7 +218,7 @@ class BatchSpec:
         return np.array([round(self.base.duration * r) for r in self.rate_hz.tolist()], dtype=np.int64)
 
     def subset(self, start: int, stop: int) -> BatchSpec:
-        """Runs start..stop-1 as a batch of their own (they give the same numbers there)."""
+        """Return runs start..stop-1 as a batch of their own (they give the same numbers there)."""
         return BatchSpec(self.base, stop - start, {k: v[start:stop] for k, v in self.values.items()},
                          self.ss_window, self.settle_band, self.record)
 
@@ -268,7 +268,7 @@ def _base_faults(sc: Scenario) -> tuple[FaultState, FaultState, float]:
 
 
 def _base_reference(sc: Scenario) -> tuple[float, float, float]:
-    """(initial, value, step time) of the base scenario's reference."""
+    """Return (initial, value, step time) of the base scenario's reference."""
     ref = sc.reference
     if len(ref.events) != 1 or ref.events[0].ramp_s > 0:
         raise ValueError("reference: the batch simulator takes one set-point step (no ramps)")

@@ -411,8 +411,9 @@ def conclusions(rows: Sequence[dict[str, Any]], gain_set: str,
         reached = [r for r in smc if r["sse_pct"] < 2.0]
         per = ", ".join(f"{r['setpoint']:g}/η={r['eta']:g}: {r['sse_pct']:.1f} %" for r in smc)
         if reached:
-            verdict, why = "not reproduced", (f"mean {value:.1f} % but SMC-sign reaches the set point (SSE < 2 %) in "
-                                             f"{len(reached)} of {len(smc)} load cases ({per})")
+            verdict = "not reproduced"
+            why = (f"mean {value:.1f} % but SMC-sign reaches the set point (SSE < 2 %) in "
+                   f"{len(reached)} of {len(smc)} load cases ({per})")
         elif 6.0 <= value <= 24.0:
             verdict, why = "reproduced", f"mean {value:.1f} % ({per})"
         else:

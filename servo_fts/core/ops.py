@@ -51,7 +51,7 @@ class ScalarOps:
 
     @staticmethod
     def safe_div(a: float, b: float) -> float:
-        """a / b, and 0 where b == 0."""
+        """Return a / b, and 0 where b == 0."""
         return a / b if b != 0.0 else 0.0
 
     @staticmethod
@@ -95,7 +95,7 @@ class ArrayOps:
 
     @staticmethod
     def check_finite(x: Any, what: str) -> None:
-        """Runs of a batch are independent: one that diverges is reported by its metrics."""
+        """Check nothing: runs of a batch are independent, one that diverges is reported by its metrics."""
 
     exp = staticmethod(np.exp)
     sqrt = staticmethod(np.sqrt)

@@ -113,7 +113,7 @@ class ModelCoefficients:
         )
 
     def f(self, x1: float, x2: float) -> float:
-        """f(x,t) of eq. 2.18 (rpm/s^2)."""
+        """Return the drift term of eq. 2.18 at (x1, x2) [rpm/s^2]."""
         return -self.a1 * x2 - self.a0 * x1
 
 

@@ -55,7 +55,7 @@ def eta_from_dc_gain(p: PMSParams, gain_rpm_per_volt: float) -> float:
 
 
 def eta_from_pole(p: PMSParams, a: float, window_s: float) -> float:
-    """eta from the discrete slow pole a = exp(-window/tau), tau ~ J R / (d R + K_t K_b)."""
+    """Eta from the discrete slow pole a = exp(-window/tau), tau ~ J R / (d R + K_t K_b)."""
     if not (0.0 < a < 1.0) or p.d_magnet <= 0.0:
         return math.nan
     inv_tau = -math.log(a) / window_s

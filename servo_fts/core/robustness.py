@@ -118,7 +118,7 @@ class Axis:
         return Axis(key, kind, (), lo, hi, points)
 
     def grid(self) -> np.ndarray:
-        """Return the axis coordinates on a grid (factors for a relative axis)."""
+        """Return the axis coordinates of a grid sweep; factors for a relative axis."""
         if self.kind == "values":
             return np.array(self.values)
         pts = np.round(np.linspace(self.low, self.high, self.points), 12)  # 0.8, not 0.7999999999999999

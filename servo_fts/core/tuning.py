@@ -183,7 +183,7 @@ class RobustnessSpec:
             raise ValueError("robustness.setpoints: a set point must be at least 1 rpm away from 0")
 
     def draw(self, nominal: PMSParams, n: int, seed: int) -> list[Case]:
-        """n cases: set points and etas cycled (every combination appears as evenly as n allows),
+        """N cases: set points and etas cycled (every combination appears as evenly as n allows),
         J_t, d_k, d_magnet uniform within their spreads, one noise seed per case.
         """
         rng = np.random.default_rng(seed)

@@ -178,7 +178,7 @@ def _planned(sc: Any) -> list[tuple[float, str, float]]:
 
 def compare_plan(sc: Any, record: list[tuple[float, dict[str, Any]]], t0: float, duration: float) -> tuple[
         list[float], list[str]]:
-    """(times the planned changes took effect, s from t0; what differs between plan and record)."""
+    """Return (times the planned changes took effect, s from t0; what differs between plan and record)."""
     problems, times = [], []
     if not record:
         return [], ["no /fault_events message recorded: the faults in force are unknown"]

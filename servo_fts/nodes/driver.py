@@ -107,7 +107,7 @@ def _dataclass_from(cls: type, prefix: str, node_params: dict[str, Any]) -> Any:
 
 
 def faults_from(node_params: dict[str, Any]) -> FaultState:
-    """FaultState from fault.* values (NaN sensor_stuck = not stuck); raises ValueError naming the field."""
+    """Build the FaultState of fault.* values (NaN sensor_stuck = not stuck); raises ValueError naming the field."""
     values = {name: node_params[f"fault.{name}"] for name in FAULT_FIELDS if f"fault.{name}" in node_params}
     stuck = values.get("sensor_stuck")
     if stuck is not None and isinstance(stuck, float) and math.isnan(stuck):
@@ -173,7 +173,7 @@ class DriverNode(ManagedNode):
         v["lockstep"] = declare(self, "lockstep", False, descriptor(
             "true: one backend step per answered sample, publish /clock (sim time)", P.PARAMETER_BOOL, read_only=ro))
         v["seed"] = declare(self, "seed", 0, descriptor("seed of the sim tacho noise", P.PARAMETER_INTEGER,
-                                                         read_only=ro))
+                                                        read_only=ro))
         v["lockstep_republish_s"] = declare(self, "lockstep_republish_s", 0.2, descriptor(
             "lock-step: re-publish the last measurement after this long without a command [s]",
             P.PARAMETER_DOUBLE, 0.01, 10.0, read_only=ro))

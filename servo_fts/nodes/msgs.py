@@ -48,6 +48,8 @@ LOCKSTEP_SIGNAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, r
 
 def signal_qos(lockstep: bool) -> QoSProfile:
     return LOCKSTEP_SIGNAL_QOS if lockstep else SIGNAL_QOS
+
+
 # Events a late joiner (a recorder, an analysis) must still get: transient local.
 EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)

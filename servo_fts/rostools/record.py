@@ -170,7 +170,7 @@ class Recorder:
 
     def wait_matched(self, topics: list[str] | None = None, timeout: float = 5.0) -> bool:
         """Until every topic in `topics` has at least one publisher matched (or timeout)."""
-        want = [t for t in (topics or self.topics)]
+        want = list(topics or self.topics)
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             subs = dict(zip(self.topics, self._subs, strict=False))

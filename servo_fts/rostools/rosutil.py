@@ -31,7 +31,7 @@ from servo_fts.bagfile.errors import BagError
 
 
 def split_ros_args(argv: Sequence[str] | None) -> tuple[list[str], list[str]]:
-    """(the tool's own arguments, the full argument list for rclpy.init)."""
+    """Return (the tool's own arguments, the full argument list for rclpy.init)."""
     import sys
 
     from rclpy.utilities import remove_ros_args
@@ -128,7 +128,7 @@ class ParamClient:
         return sorted(self._answer(remote, "list_parameters", lambda c: c.list_parameters(), timeout).result.names)
 
     def get(self, remote: str, names: list[str], timeout: float = 2.0) -> dict[str, Any]:
-        """name -> python value (lists for arrays)."""
+        """Name -> python value (lists for arrays)."""
         from rclpy.parameter import parameter_value_to_python
 
         res = self._answer(remote, "get_parameters", lambda c: c.get_parameters(names), timeout)
@@ -146,7 +146,7 @@ class ParamClient:
             return None
 
     def describe(self, remote: str, names: list[str], timeout: float = 2.0) -> dict[str, Any]:
-        """name -> rcl_interfaces/ParameterDescriptor (as `ros2 param describe`)."""
+        """Name -> rcl_interfaces/ParameterDescriptor (as `ros2 param describe`)."""
         res = self._answer(remote, "describe_parameters", lambda c: c.describe_parameters(names), timeout)
         return {d.name: d for d in res.descriptors}
 

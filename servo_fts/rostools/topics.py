@@ -41,7 +41,7 @@ DEFAULT_TOPICS: tuple[str, ...] = tuple(TOPICS)
 # The topics whose presence makes a bag "ours" (analysis needs at least the loop's signals).
 CORE_TOPICS: tuple[str, ...] = ("/joint_states", "/controller_signals", "/voltage_command", "/setpoint_rpm")
 SIGNAL_NAMES: tuple[str, ...] = ("u", "s", "s_dot", "u_eq", "u_sw", "eta_hat", "x1", "x2", "r", "sigma",
-                                  "eta_valid", "t_sample", "dt", "supervisor")
+                                 "eta_valid", "t_sample", "dt", "supervisor")
 FAULT_STATUS = "servo_fts: fault"  # the status name of a /fault_events message
 JOINT = "pms_motor"
 

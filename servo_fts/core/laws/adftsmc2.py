@@ -89,7 +89,7 @@ class ADFTSMC2(ControlLaw):
 
     def _coefficients(self, x1: float, x2: float, e: float, sg: float, sigma_dot0: float,
                       phi: float) -> tuple[float, float, float]:
-        """(a, b_eq, b_sw) of u' = -a u + b_eq + b_sw for the current sample, given
+        """Return (a, b_eq, b_sw) of u' = -a u + b_eq + b_sw for the current sample, given
         sigma_dot0 = kp e + ki int(e) + kd x2 (sigma_dot without H u) and phi = phi(x1, x2).
         """
         gn = self.gains
