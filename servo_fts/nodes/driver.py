@@ -60,6 +60,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from dataclasses import replace
 from typing import Any
 
 from rcl_interfaces.msg import ParameterType, SetParametersResult
@@ -538,6 +539,10 @@ class DriverNode(ManagedNode):
         self._apply_pending(self._last_sample.t if self.lockstep else self._now_s())
         sample = be.step(u, dt)
         self.steps += 1
+        if self.lockstep and sample.t <= self._last_sample.t:
+            # A rig's failed exchange repeats the last sample's time: a repeated stamp is never
+            # answered (it reads as a re-publication), so the loop would wait for good. Time moves on.
+            sample = replace(sample, t=self._last_sample.t + 1.0 / self.params["rate_hz"])
         self._last_sample = sample
         self._publish(sample)
 
