@@ -135,11 +135,11 @@ class Scenario:
         gains = d.get("gains")
         kw["gains"] = gains if gains is None or not isinstance(gains, dict) else make_gains(law, gains)
         if "plant" in d:
-            kw["plant"] = _dataclass_from("plant", PMSParams, d["plant"])
+            kw["plant"] = dataclass_from("plant", PMSParams, d["plant"])
         if "sensor" in d:
-            kw["sensor"] = _dataclass_from("sensor", SensorParams, d["sensor"])
+            kw["sensor"] = dataclass_from("sensor", SensorParams, d["sensor"])
         if "differentiator" in d:
-            kw["differentiator"] = _dataclass_from("differentiator", DifferentiatorParams, d["differentiator"])
+            kw["differentiator"] = dataclass_from("differentiator", DifferentiatorParams, d["differentiator"])
         if "reference" in d:
             kw["reference"] = _reference_from(d["reference"])
         if "faults" in d:
@@ -192,7 +192,8 @@ def _positive(name: str, v: float, unit: str) -> None:
         raise ValueError(f"{name}: must be a positive finite number of {unit}, got {v!r}")
 
 
-def _dataclass_from(name: str, cls: type, values: Any) -> Any:
+def dataclass_from(name: str, cls: type, values: Any) -> Any:
+    """Build `cls` from a mapping; unknown and bad fields refused as `<name>.<field>: ...`."""
     if not isinstance(values, dict):
         raise ValueError(f"{name}: expected a mapping, got {type(values).__name__}")
     known = {f.name for f in fields(cls)}
@@ -228,7 +229,7 @@ def _faults_from(v: Any) -> FaultSchedule:
     if not isinstance(v, dict):
         raise ValueError("faults: expected a mapping")
     if "events" in v or "initial" in v:
-        initial = _dataclass_from("faults.initial", FaultState, v.get("initial", {}))
+        initial = dataclass_from("faults.initial", FaultState, v.get("initial", {}))
         events = []
         for i, ev in enumerate(v.get("events", [])):
             if not isinstance(ev, dict):
@@ -241,4 +242,4 @@ def _faults_from(v: Any) -> FaultSchedule:
             except TypeError as exc:
                 raise ValueError(f"faults.events[{i}]: {exc}") from None
         return FaultSchedule(tuple(events), initial)
-    return FaultSchedule.constant(_dataclass_from("faults", FaultState, v))
+    return FaultSchedule.constant(dataclass_from("faults", FaultState, v))

@@ -63,7 +63,7 @@ from servo_fts.core.laws import LAW_NAMES, law_entry
 from servo_fts.core.metrics import Metrics, compute_metrics
 from servo_fts.core.params import spec, specs_of, validate_dataclass
 from servo_fts.core.plant import PMSParams
-from servo_fts.core.scenario import Reference, RefEvent, Scenario
+from servo_fts.core.scenario import Reference, RefEvent, Scenario, dataclass_from
 from servo_fts.core.simulator import simulate
 
 FAIL_COST = 10.0  # cost of a run that fails (non-finite) and the cap of any run's cost
@@ -463,23 +463,13 @@ class TuneOptions:
         kw = dict(d)
         for key, cls in (("robustness", RobustnessSpec), ("weights", CostWeights)):
             if key in kw:
-                kw[key] = _dataclass_from(key, cls, kw[key])
+                kw[key] = dataclass_from(key, cls, kw[key])
         if "search" in kw:
             kw["search"] = _search_from(kw["search"])
         for key in ("rate_hz", "duration", "u_limit", "span_decades"):
             if key in kw and isinstance(kw[key], int) and not isinstance(kw[key], bool):
                 kw[key] = float(kw[key])
         return TuneOptions(**kw)
-
-
-def _dataclass_from(name: str, cls: type, values: Any) -> Any:
-    if not isinstance(values, dict):
-        raise ValueError(f"{name}: expected a mapping, got {type(values).__name__}")
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ValueError(f"{name}.{unknown[0]}: unknown field, expected one of {sorted(known)}")
-    return cls(**values)
 
 
 def _search_from(v: Any) -> tuple[tuple[str, float, float], ...]:
