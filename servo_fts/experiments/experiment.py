@@ -63,7 +63,7 @@ SERVICE_TIMEOUT = 30.0  # s for a parameter service call on a busy machine (sent
 STALL_S = 30.0  # s without a new sample: the loop is stuck, not slow
 
 
-CONFIGURE, ACTIVATE = 1, 3  # lifecycle_msgs/msg/Transition ids
+CONFIGURE, ACTIVATE, DEACTIVATE = 1, 3, 4  # lifecycle_msgs/msg/Transition ids
 
 
 def _change_state(node: Any, ex: Any, remote: str, transition: int, check: Any) -> None:
@@ -90,6 +90,19 @@ def _change_state(node: Any, ex: Any, remote: str, transition: int, check: Any) 
             raise BagError(f"{remote} refused lifecycle transition {transition} (see its log)")
     finally:
         node.destroy_client(client)
+
+
+def _settled_stamp(rec: Any, quiet_s: float = 0.05) -> int:
+    """The stamp of the sample a held lock-step loop waits at: the latest, once it stopped moving."""
+    end = time.monotonic() + READY_TIMEOUT
+    held = rec.last_stamp_ns
+    while time.monotonic() < end:
+        time.sleep(quiet_s)
+        now = rec.last_stamp_ns
+        if now == held:
+            return now
+        held = now
+    raise BagError(f"the lock-step loop did not stop within {READY_TIMEOUT} s of deactivating the controller")
 
 
 def _diag_senders(rec: Any) -> set[str]:
@@ -274,8 +287,21 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
             if not wait_until(lambda: all(rec.received(t) > 10 for t in flowing), READY_TIMEOUT):
                 raise BagError(f"no {' or '.join(flowing)} from the controller after {READY_TIMEOUT} s "
                                f"(is it running and active?)")
-            setpoint_pub.publish(Float64(data=float(sc.reference.value_at(0.0))))
-            t0_ns = rec.last_stamp_ns
+            if spec.lockstep:
+                # Hold the lock-step loop (the driver waits for an answer while the controller is
+                # inactive), place the set point and the first fault on the sample it waits at,
+                # then let it go: t0 is exactly that sample, whatever the call latencies.
+                _change_state(node, ex, "/controller", DEACTIVATE, lambda: None)
+                t0_ns = _settled_stamp(rec)
+                pc.set("/controller", {"setpoint_rpm": float(sc.reference.value_at(0.0))}, timeout=SERVICE_TIMEOUT)
+                first = next((i for i, ev in enumerate(timeline) if ev[1] == "fault"), None)
+                if first is not None:
+                    last = send_fault(timeline[first][0], last, t0_ns)
+                    presend.add(first)
+                _change_state(node, ex, "/controller", ACTIVATE, lambda: None)
+            else:
+                setpoint_pub.publish(Float64(data=float(sc.reference.value_at(0.0))))
+                t0_ns = rec.last_stamp_ns
             events["t0_ns"] = t0_ns
         events["mode"] = "lockstep" if spec.lockstep else "realtime"
         # A little past the window: the answers to its last samples are still on their way.
