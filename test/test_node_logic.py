@@ -242,3 +242,11 @@ def test_docs_parameters_md_is_current():
     from servo_fts.nodes.paramdoc import DEFAULT_OUT, generate
 
     assert DEFAULT_OUT.read_text() == generate(), "run: python -m servo_fts.nodes.paramdoc"
+
+
+def test_a_misspelt_parameter_override_is_found(ctx):
+    from servo_fts.nodes.runtime import undeclared_overrides
+
+    node = controller(ctx, **{"adftsmc2.p11": 3.0})
+    assert undeclared_overrides(node) == ["adftsmc2.p11"]
+    node.destroy_node()

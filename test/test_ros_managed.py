@@ -175,6 +175,7 @@ def test_sim_deactivate_gives_0v_within_a_period_and_controller_round_trip_is_bu
     (["--ros-args", "--params-file", "/nonexistent/params.yaml"], "params"),
     (["--ros-args", "--params-file", "{bad}"], "params"),
     (["--frobnicate"], "--frobnicate"),
+    (["--ros-args", "-p", "no_such_param:=1"], "no_such_param"),
 ])
 def test_start_errors_are_one_line_exit_2(tmp_path, exe, args, needle):
     bad = tmp_path / "bad.yaml"

@@ -29,7 +29,6 @@ it as `<file>.truncated` (or `.damaged`); `--no-backup` drops it, but only when 
 
 from __future__ import annotations
 
-import argparse
 import io
 import json
 import struct
@@ -51,6 +50,7 @@ from servo_fts.bagfile.writer import (
     metadata_document,
     write_metadata_yaml,
 )
+from servo_fts.cli.args import StrictParser
 
 
 @dataclass
@@ -299,7 +299,7 @@ def reindex(path: str | Path, backup: bool = True) -> ReindexReport:
 
 @cli("reindex")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="reindex", description=__doc__.split("\n\n")[0])
+    ap = StrictParser(prog="reindex", description=__doc__.split("\n\n")[0])
     ap.add_argument("bag", help="bag directory (or its .mcap file)")
     ap.add_argument("--no-backup", action="store_true",
                     help="do not keep the original file (ignored when something could not be recovered)")

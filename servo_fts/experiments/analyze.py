@@ -38,7 +38,6 @@ The output directory is created before any bag is read.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import math
@@ -52,6 +51,7 @@ import numpy as np
 from servo_fts.bagfile import cdr
 from servo_fts.bagfile.errors import BagError, cli
 from servo_fts.bagfile.reader import BagReader
+from servo_fts.cli.args import StrictParser
 from servo_fts.core import campaign
 from servo_fts.core.faults import FaultSchedule
 from servo_fts.core.plant import RPM_PER_RAD_S
@@ -525,7 +525,7 @@ def analyze_bags(bags: Sequence[str | Path], out: str | Path, figures: bool = Tr
 
 @cli("analyze")
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="analyze", description="Metrics, tables and figures from servo_fts bags.")
+    ap = StrictParser(prog="analyze", description="Metrics, tables and figures from servo_fts bags.")
     ap.add_argument("bags", nargs="+", help="bag directories (or .mcap files)")
     ap.add_argument("-o", "--output", default="out/analysis", help="output directory (default out/analysis)")
     ap.add_argument("--no-figures", action="store_true")

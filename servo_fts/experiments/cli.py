@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from servo_fts.bagfile.errors import BagError, cli
+from servo_fts.cli.args import StrictParser
 from servo_fts.experiments.campaign import CAMPAIGN_LAWS
 
 
@@ -55,7 +56,7 @@ def _writable_dir(path: Path, what: str) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="experiment", description="Run a scripted experiment and record it.")
+    ap = StrictParser(prog="experiment", description="Run a scripted experiment and record it.")
     ap.add_argument("--scenario", help="YAML file: Scenario fields (+ lockstep, gain_set)")
     ap.add_argument("--law", default=None, help="controller_type (default adftsmc2)")
     ap.add_argument("--setpoint", type=float, default=None, help="set point step at t=0 [rpm] (default 1200)")

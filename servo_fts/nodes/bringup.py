@@ -196,6 +196,15 @@ def main(args: list[str] | None = None) -> None:
                 stop_process(p)
             _fail(str(exc))
         try:
+            from servo_fts.nodes.runtime import undeclared_overrides
+
+            # A plain -p reaches every node: it is a misspelling only when no node declares it.
+            unknown = set.intersection(*(set(undeclared_overrides(n)) for n in nodes)) if nodes else set()
+            if unknown:
+                for n in nodes:
+                    n.destroy_node()
+                rclpy.try_shutdown()
+                _fail(f"{sorted(unknown)[0]}: not a parameter of any node (see docs/parameters.md)")
             for n in nodes:  # one process: the driver's and controller's SCHED_FIFO apply to all of it
                 realtime = getattr(n, "apply_realtime", None)
                 if realtime is not None:

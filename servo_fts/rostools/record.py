@@ -36,7 +36,6 @@ with a complete bag.
 
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
 import os
 import platform
@@ -52,6 +51,7 @@ from typing import Any
 import servo_fts
 from servo_fts.bagfile.errors import BagError, cli
 from servo_fts.bagfile.writer import DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_INTERVAL, BagWriter
+from servo_fts.cli.args import StrictParser
 from servo_fts.rostools import topics as tps
 from servo_fts.rostools.rosutil import msg_class
 
@@ -346,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
     from servo_fts.rostools.rosutil import init_ros, shutdown_ros, split_ros_args, stop_event_on_signals
 
     own, ros_argv = split_ros_args(argv)
-    ap = argparse.ArgumentParser(prog="record", description="Record servo_fts topics to a rosbag2 MCAP bag.",
+    ap = StrictParser(prog="record", description="Record servo_fts topics to a rosbag2 MCAP bag.",
                                  epilog="ROS options go after --ros-args (e.g. --ros-args -r __ns:=/rig)")
     ap.add_argument("-o", "--output", default=None, help="bag directory to create (default servo_fts_<date>)")
     ap.add_argument("--topics", nargs="*", default=None,

@@ -25,7 +25,6 @@ offered profile). So eta_monitor, or anything else, can re-run on recorded data:
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -35,6 +34,7 @@ import numpy as np
 
 from servo_fts.bagfile.errors import BagError, cli
 from servo_fts.bagfile.reader import BagReader
+from servo_fts.cli.args import StrictParser
 from servo_fts.rostools.rosutil import msg_class
 
 
@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     from servo_fts.rostools.rosutil import init_ros, shutdown_ros, split_ros_args, stop_event_on_signals
 
     own, ros_argv = split_ros_args(argv)
-    ap = argparse.ArgumentParser(prog="replay", description="Republish a bag's topics with their original timing.",
+    ap = StrictParser(prog="replay", description="Republish a bag's topics with their original timing.",
                                  epilog="ROS options go after --ros-args")
     ap.add_argument("bag")
     ap.add_argument("--rate", type=float, default=1.0, help="playback speed factor (2 = twice as fast)")
