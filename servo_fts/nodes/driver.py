@@ -51,7 +51,8 @@ Modes
 
 Faults: fault.* can be changed at runtime; a change is validated as one FaultState and applied at
 the top of the next period, or at `fault.at` (s, on the joint_states stamp time base: sim time
-in lock-step, the driver's ROS clock in real time; 0 = next period; a time in the past, more
+in lock-step, the driver's ROS clock in real time, where it lands on the tick nearest to it;
+0 = next period; a time in the past, more
 than 3600 s ahead or not finite is refused). fault.sensor_stuck = NaN means not stuck.
 """
 
@@ -446,7 +447,10 @@ class DriverNode(ManagedNode):
         return ""
 
     def _apply_pending(self, t_now: float) -> None:
-        if self._pending_faults is None or t_now < self._pending_at - 1e-9:
+        # Lock-step: the first period starting at or after fault.at (exact). Real time: the tick
+        # nearest to it (a tick comes every period, so the change lands within half a period).
+        early = 1e-9 if self.lockstep else 0.5 / self.params["rate_hz"]
+        if self._pending_faults is None or t_now < self._pending_at - early:
             return
         with self._lock:
             new, self._pending_faults = self._pending_faults, None
