@@ -93,7 +93,7 @@ def _change_state(node: Any, ex: Any, remote: str, transition: int, check: Any) 
 
 
 def _settled_stamp(rec: Any, quiet_s: float = 0.05) -> int:
-    """The stamp of the sample a held lock-step loop waits at: the latest, once it stopped moving."""
+    """Return the stamp of the sample a held lock-step loop waits at: the latest, once it stopped moving."""
     end = time.monotonic() + READY_TIMEOUT
     held = rec.last_stamp_ns
     while time.monotonic() < end:

@@ -159,7 +159,8 @@ def undeclared_overrides(node) -> list[str]:
     """Parameter overrides (`-p`, `--params-file`) that name no declared parameter: a misspelling.
 
     rclpy keeps them silently; an unknown option is an error everywhere (issue 11). Reads rclpy's
-    `_parameter_overrides` (not public API; test_node_logic pins it next to the int coercion)."""
+    `_parameter_overrides` (not public API; test_node_logic pins it next to the int coercion).
+    """
     declared = set(node.get_parameters_by_prefix(""))
     return sorted(n for n in getattr(node, "_parameter_overrides", {})
                   if n not in declared and not n.startswith("qos_overrides."))
