@@ -347,7 +347,7 @@ def main(argv: list[str] | None = None) -> int:
 
     own, ros_argv = split_ros_args(argv)
     ap = StrictParser(prog="record", description="Record servo_fts topics to a rosbag2 MCAP bag.",
-                                 epilog="ROS options go after --ros-args (e.g. --ros-args -r __ns:=/rig)")
+                      epilog="ROS options go after --ros-args (e.g. --ros-args -r __ns:=/rig)")
     ap.add_argument("-o", "--output", default=None, help="bag directory to create (default servo_fts_<date>)")
     ap.add_argument("--topics", nargs="*", default=None,
                     help=f"topics to record (default all: {', '.join(t.lstrip('/') for t in tps.DEFAULT_TOPICS)})")

@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
 
     own, ros_argv = split_ros_args(argv)
     ap = StrictParser(prog="replay", description="Republish a bag's topics with their original timing.",
-                                 epilog="ROS options go after --ros-args")
+                      epilog="ROS options go after --ros-args")
     ap.add_argument("bag")
     ap.add_argument("--rate", type=float, default=1.0, help="playback speed factor (2 = twice as fast)")
     ap.add_argument("--start-offset", type=float, default=0.0, help="skip the first S seconds of the bag")
