@@ -247,6 +247,8 @@ class ControllerNode(ManagedNode):
         self.ages = AgeStats(self.max_age)
         self.timing = LoopTiming(TimingParams(rate_hz=v["rate_hz"]))  # over the stamps of the samples stepped
         self._prev_driven: float | None = None
+        self._samples_seen = 0  # pms_motor samples received (the source check's rate)
+        self._src_t, self._src_samples, self._src_back = time.monotonic(), 0, 0
 
         self.pub_u = self.create_publisher(JointState, "voltage_command", msgs.CONTROL_QOS)
         qos = msgs.signal_qos(self._sim_time())  # sim time: a lock-step driver
@@ -403,6 +405,7 @@ class ControllerNode(ManagedNode):
         if got is None:
             return
         y, applied = got
+        self._samples_seen += 1
         st = (msg.header.stamp.sec, msg.header.stamp.nanosec)
         t = st[0] + st[1] * 1e-9
         sim = self._sim_time()
@@ -547,8 +550,23 @@ class ControllerNode(ManagedNode):
             self._publish_u(0.0)
 
     def _check_sources(self) -> None:
+        """More than one live joint_states source: samples of two motors interleave.
+
+        A publisher count alone is not enough: a driver that crashed stays in the DDS graph until
+        its lease runs out (20 s), while its successor is the one source. So two publishers count
+        as ambiguous only with evidence in the window: samples arriving faster than 1.5 x rate_hz
+        (two real-time drivers), or stamps going back (two clocks, e.g. two lock-step drivers).
+        """
+        now = time.monotonic()
+        seconds = max(now - self._src_t, 1e-3)
+        rate = (self._samples_seen - self._src_samples) / seconds
+        back = self.c["out_of_order"] - self._src_back
+        self._src_t, self._src_samples, self._src_back = now, self._samples_seen, self.c["out_of_order"]
         n = self.count_publishers("joint_states")
-        why = f"{n} publishers on joint_states: feedback ambiguous" if n > 1 else ""
+        live_two = back > 0 or (not self._sim_time() and rate > 1.5 * self.timing.p.rate_hz)
+        why = f"{n} publishers on joint_states: feedback ambiguous" if n > 1 and live_two else ""
+        if why == "" and self.ambiguous and n > 1 and not self._sim_time():
+            why = self.ambiguous if rate > 1.2 * self.timing.p.rate_hz else ""  # hysteresis
         if why != self.ambiguous:
             if why:
                 self.get_logger().error(why)
