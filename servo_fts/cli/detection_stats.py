@@ -203,7 +203,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.workers > 1:
         from concurrent.futures import ProcessPoolExecutor
 
-        pool = ProcessPoolExecutor(args.workers)
+        from servo_fts.core.scaleout import pool_context
+
+        pool = ProcessPoolExecutor(args.workers, mp_context=pool_context())
     try:
         evidence = simulate_evidence(spec, progress=bar.update if bar else None, executor=pool)
     finally:

@@ -154,9 +154,9 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
 
 
 def _pool_context() -> mp.context.BaseContext:
-    # fork: workers inherit the imported modules, so a pool starts in milliseconds.
-    methods = mp.get_all_start_methods()
-    return mp.get_context("fork" if "fork" in methods else "spawn")
+    from servo_fts.core.scaleout import pool_context
+
+    return pool_context()
 
 
 def run_campaign(

@@ -26,11 +26,26 @@ The chunks of a batch do not depend on the executor, so the numbers do not eithe
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
 from collections.abc import Iterator
 from concurrent.futures import Executor, ProcessPoolExecutor
 from contextlib import contextmanager
 
+
+def pool_context() -> mp.context.BaseContext:
+    """The start method of every local process pool: forkserver where there is one.
+
+    Not fork: a process that has run threads (DDS, OpenBLAS, a node built in-process) and then
+    forks may crash in the child (measured: a segfault in expm under the GC of a forked worker of
+    the test process). The forkserver starts clean once and forks from there; it preloads the
+    simulation modules so that a pool still starts quickly.
+    """
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["numpy", "scipy.linalg", "servo_fts.core.batch", "servo_fts.core.simulator"])
+    return ctx
 
 def default_workers() -> int:
     return max(1, min(os.cpu_count() or 1, 64))
@@ -59,5 +74,5 @@ def executor(workers: int | None = None, dask_scheduler: str | None = None) -> I
     if n == 1:
         yield None
         return
-    with ProcessPoolExecutor(max_workers=n) as pool:
+    with ProcessPoolExecutor(max_workers=n, mp_context=pool_context()) as pool:
         yield pool

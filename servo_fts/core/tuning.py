@@ -49,7 +49,6 @@ of (gains, case) as one vectorised batch (`servo_fts.core.batch`), `ScalarEvalua
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
@@ -250,9 +249,9 @@ def _pool(workers: int, executor: Executor | None) -> tuple[int, Executor | None
         return workers, executor, False
     if workers == 1:
         return 1, None, False
-    # fork: the workers inherit the imported modules, so the pool starts in milliseconds.
-    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    return workers, ProcessPoolExecutor(workers, mp_context=ctx), True
+    from servo_fts.core.scaleout import pool_context
+
+    return workers, ProcessPoolExecutor(workers, mp_context=pool_context()), True
 
 
 class Evaluator(Protocol):
