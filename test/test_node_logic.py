@@ -245,7 +245,7 @@ def test_docs_parameters_md_is_current():
 
 
 def test_a_misspelt_parameter_override_is_found(ctx):
-    from servo_fts.nodes.runtime import undeclared_overrides
+    from servo_fts.nodes.params import undeclared_overrides
 
     node = controller(ctx, **{"adftsmc2.p11": 3.0})
     assert undeclared_overrides(node) == ["adftsmc2.p11"]

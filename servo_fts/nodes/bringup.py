@@ -196,7 +196,7 @@ def main(args: list[str] | None = None) -> None:
                 stop_process(p)
             _fail(str(exc))
         try:
-            from servo_fts.nodes.runtime import undeclared_overrides
+            from servo_fts.nodes.params import undeclared_overrides
 
             # A plain -p reaches every node: it is a misspelling only when no node declares it.
             unknown = set.intersection(*(set(undeclared_overrides(n)) for n in nodes)) if nodes else set()

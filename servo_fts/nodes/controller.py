@@ -263,6 +263,7 @@ class ControllerNode(ManagedNode):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.01, self._watchdog, clock=steady)
         self.create_timer(v["diagnostics_period_s"], self._publish_diagnostics, clock=steady)
+        self.refuse_undeclared_overrides()
         self.get_logger().info(f"controller: {self.config.law} (gain set {v['gain_set']}) at {v['rate_hz']:g} Hz")
         if self.autostart:
             self.trigger_configure()

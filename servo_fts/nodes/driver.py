@@ -260,6 +260,7 @@ class DriverNode(ManagedNode):
         # use_sim_time a lock-step driver would otherwise wait for itself).
         self._steady = RclClock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(v["diagnostics_period_s"], self._on_diagnostics_timer, clock=self._steady)
+        self.refuse_undeclared_overrides()
         self.get_logger().info(
             f"driver: backend={v['backend']} {'lock-step' if self.lockstep else 'real-time'} at {v['rate_hz']:g} Hz, "
             f"autostart={v['autostart']}")

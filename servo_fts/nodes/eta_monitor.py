@@ -117,6 +117,7 @@ class EtaMonitorNode(NamedRefusalNode):
         self._sig_sub = self._inputs.create_subscription(
             Float64MultiArray, self.resolve_topic_name("controller_signals"), lambda _m: None, qos)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.refuse_undeclared_overrides()
         self.create_timer(self.batch_period, self._on_batch, clock=steady)
         self.create_timer(self.diag_period, self._publish_status, clock=steady)
 

@@ -37,6 +37,16 @@ from servo_fts.core.params import specs_of
 _NUMBER_CHARS = set("0123456789+-.eE")
 
 
+def undeclared_overrides(node: Node) -> list[str]:
+    """Return the parameter overrides of `node` that name no declared parameter (a misspelling).
+
+    Reads rclpy's `_parameter_overrides` (not public API; test_node_logic pins it).
+    """
+    declared = set(node.get_parameters_by_prefix(""))
+    return sorted(n for n in getattr(node, "_parameter_overrides", {})
+                  if n not in declared and not n.startswith("qos_overrides."))
+
+
 class NamedRefusalMixin:
     """Parameter handling every servo_fts node shares (mixed into Node and LifecycleNode).
 
@@ -48,6 +58,21 @@ class NamedRefusalMixin:
       param set /controller adftsmc2.Y 1e-9` sends STRING "1e-9", because ros2cli reads values
       through YAML 1.1, where a float needs a dot. Done in a pre-set callback (public API).
     """
+
+    # Set by runtime.run_node: a single-node executable refuses a -p naming no parameter of it
+    # (bringup leaves it off: there a plain -p reaches every node and one of them declares it).
+    strict_overrides = False
+
+    def refuse_undeclared_overrides(self) -> None:
+        """Raise ValueError for a parameter override (-p, --params-file) that names no declared parameter.
+
+        rclpy keeps such overrides silently; a misspelling is an error everywhere (issue 11).
+        """
+        if not NamedRefusalMixin.strict_overrides:
+            return
+        unknown = undeclared_overrides(self)
+        if unknown:
+            raise ValueError(f"{unknown[0]}: not a parameter of /{self.get_name()} (see docs/parameters.md)")
 
     def accept_numeric_strings(self) -> None:
         self.add_pre_set_parameters_callback(self._numeric_strings)

@@ -155,17 +155,6 @@ class UserError(Exception):
 START_ERRORS = (UserError, ValueError, TypeError, FileNotFoundError, OSError, ParameterException)
 
 
-def undeclared_overrides(node) -> list[str]:
-    """Parameter overrides (`-p`, `--params-file`) that name no declared parameter: a misspelling.
-
-    rclpy keeps them silently; an unknown option is an error everywhere (issue 11). Reads rclpy's
-    `_parameter_overrides` (not public API; test_node_logic pins it next to the int coercion).
-    """
-    declared = set(node.get_parameters_by_prefix(""))
-    return sorted(n for n in getattr(node, "_parameter_overrides", {})
-                  if n not in declared and not n.startswith("qos_overrides."))
-
-
 def run_node(factory: Callable[[], object], args: Sequence[str] | None = None) -> int:
     """Start one node (user errors -> one line, exit 2), spin it, stop it cleanly (exit 0)."""
     try:
@@ -173,18 +162,15 @@ def run_node(factory: Callable[[], object], args: Sequence[str] | None = None) -
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    from servo_fts.nodes.params import NamedRefusalMixin
+
+    NamedRefusalMixin.strict_overrides = True  # this process runs one node: a misspelt -p is refused
     for sig in (signal.SIGINT, signal.SIGTERM):  # a stop while starting: nothing to bring to 0 V yet
         signal.signal(sig, lambda *_: sys.exit(0))
     try:
         node = factory()
     except START_ERRORS as exc:
         print(f"error: {one_line(exc)}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    unknown = undeclared_overrides(node)
-    if unknown:
-        print(f"error: {unknown[0]}: not a parameter of /{node.get_name()} (see docs/parameters.md)", file=sys.stderr)
-        node.destroy_node()
         rclpy.try_shutdown()
         return 2
     realtime = getattr(node, "apply_realtime", None)
