@@ -378,8 +378,15 @@ def simulate_run(run: Run) -> tuple[dict[str, np.ndarray], dict[str, float]]:
 
     if run.scenario is None:
         raise BagError(f"{run.bag}: no experiment description stored; cannot simulate it")
+    from servo_fts.core.supervisor import DRIVES_SIGMA_DOT
+
     res = simulate(run.scenario)
-    return res.as_dict(), metrics_of(res).as_dict()
+    traces = res.as_dict()
+    if run.scenario.law in DRIVES_SIGMA_DOT:
+        # Named as the controller node publishes them: s is what the law drives to zero (sigma_dot).
+        traces["sigma"], traces["s"] = traces["s"], traces["s_dot"]
+        traces["s_dot"] = np.gradient(traces["s"], run.scenario.dt)
+    return traces, metrics_of(res).as_dict()
 
 
 def thesis_row(law: str, setpoint: float, eta: float) -> dict[str, Any]:
