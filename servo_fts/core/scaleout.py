@@ -34,7 +34,7 @@ from contextlib import contextmanager
 
 
 def pool_context() -> mp.context.BaseContext:
-    """The start method of every local process pool: forkserver where there is one.
+    """Return the start method of every local process pool: forkserver where there is one.
 
     Not fork: a process that has run threads (DDS, OpenBLAS, a node built in-process) and then
     forks may crash in the child (measured: a segfault in expm under the GC of a forked worker of
@@ -46,6 +46,7 @@ def pool_context() -> mp.context.BaseContext:
     ctx = mp.get_context("forkserver")
     ctx.set_forkserver_preload(["numpy", "scipy.linalg", "servo_fts.core.batch", "servo_fts.core.simulator"])
     return ctx
+
 
 def default_workers() -> int:
     return max(1, min(os.cpu_count() or 1, 64))

@@ -578,6 +578,9 @@ class DriverNode(ManagedNode):
         self._last_pub_wall = time.monotonic()
 
     # -- diagnostics ----------------------------------------------------------------------------
+    def runs_in_real_time(self) -> bool:
+        return not self.lockstep
+
     def _on_diagnostics_timer(self) -> None:
         if not self.lockstep and self._loop_timer is not None:
             now = time.monotonic()

@@ -122,12 +122,21 @@ class ManagedNode(NamedRefusalMixin, LifecycleNode):
         """Return the executable's process only (runtime.run_node): SCHED_FIFO for its threads (servo_fts.nodes.rt)."""
         from servo_fts.nodes.rt import set_realtime
 
+        if not self.runs_in_real_time():
+            # Lock-step runs as fast as its slowest link and does not depend on load; SCHED_FIFO
+            # would only starve whoever records it (measured: lost bag messages).
+            self.scheduler = "SCHED_OTHER (lock-step: no real-time loop)"
+            return
         self.scheduler = set_realtime(self.rt_priority)
         if self.rt_priority and not self.scheduler.startswith("SCHED_FIFO"):
             self.get_logger().warning(f"scheduler: {self.scheduler}")
 
     def safe_stop(self) -> None:
         raise NotImplementedError
+
+    def runs_in_real_time(self) -> bool:
+        """Tell whether the loop is real time: false for lock-step (a lock-step driver, a node on sim time)."""
+        return not bool(self.get_parameter("use_sim_time").value)
 
     def on_shutdown(self, state):
         self.safe_stop()
