@@ -277,8 +277,9 @@ def test_own_rig_through_the_nodes(tmp_path):
         # 1. The step-response bag: the controller pinned at a 1.5 V output limit below an
         #    unreachable set point is an open-loop 1.5 V step (its supervisor off: that saturation is meant).
         ctrl = h.start("controller", {"controller_type": "pi", "autostart": True, "supervisor.enabled": False})
+        # 5 s: d_k is the steady state's (DC gain); a jittery real-time recording needs more of it.
         step_bag = _experiment(h, tmp_path / "step", {"law": "pi", "reference": 4000.0, "u_limit": 1.5,
-                                                      "duration": 2.5, "lockstep": False})
+                                                      "duration": 5.0, "lockstep": False})
         # 2. identify, 3. tune
         # A real-time recording on a loaded machine (late samples, jitter) fits within ~5 %, not 1 %.
         _, tuned_file = identify_and_tune(step_bag, tmp_path, rel=0.10)
