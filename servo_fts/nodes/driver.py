@@ -320,7 +320,7 @@ class DriverNode(ManagedNode):
         return SUCCESS
 
     def on_deactivate(self, state: State) -> TransitionCallbackReturn:
-        self._zero_now(disarm=True)
+        self._zero_now()
         self.lifecycle = "inactive"
         self.get_logger().info("inactive: 0 V, disarmed" + (f" ({self.trip})" if self.trip else ""))
         return SUCCESS
@@ -345,23 +345,23 @@ class DriverNode(ManagedNode):
                 self.destroy_timer(t)
         self._loop_timer = self._idle_timer = None
 
-    def _zero_now(self, disarm: bool) -> None:
+    def _zero_now(self) -> None:
+        """Leave active: 0 V and the rig disarmed at once."""
         self.active = False
         self._u = 0.0
         be = self.backend
         if be is None:
             return
-        if disarm and hasattr(be, "disarm"):
+        if hasattr(be, "disarm"):
             be.disarm("driver deactivated")
         if not self.lockstep and not self.is_sim:
             self._step(0.0, None)  # the rig sees 0 V now, not at the next tick
-        self._u_msg.data = 0.0
 
     def _leave_active(self, reason: str) -> None:
         """Something disarmed the motor or the loop cannot keep up: 0 V, ERROR, inactive until activate."""
         self.trip = reason
         self.get_logger().error(f"leaving active: {reason}: 0 V until an explicit activate")
-        self._zero_now(disarm=True)
+        self._zero_now()
         if self.lifecycle == "active":
             self.trigger_deactivate()
         self._publish_diagnostics()
