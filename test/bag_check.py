@@ -37,7 +37,7 @@ def _nan_where_empty(seqs: list, joint: str, names: list[list[str]]) -> np.ndarr
     return np.array(out, dtype=float)
 
 
-def _deserialize(raw: bytes, typename: str) -> object:
+def deserialize(raw: bytes, typename: str) -> object:
     """Rosbags' CDR deserializer, without its check against trailing bytes: rclpy's
     serialize_message (what the tests write with) leaves up to 8 bytes of padding after a message.
     """
@@ -60,7 +60,7 @@ def assert_same_as_rosbags(bag: Path) -> int:
     raws: dict[str, list[bytes]] = {}
     with AnyReader([Path(bag)]) as ar:
         for conn, t, raw in ar.messages():
-            theirs.setdefault(conn.topic, []).append(_deserialize(bytes(raw), conn.msgtype))
+            theirs.setdefault(conn.topic, []).append(deserialize(bytes(raw), conn.msgtype))
             times.setdefault(conn.topic, []).append(t)
             raws.setdefault(conn.topic, []).append(bytes(raw))
     with BagReader(bag) as r:

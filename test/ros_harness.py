@@ -177,6 +177,7 @@ class RosClient:
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
         self._pubs: dict[str, Any] = {}
+        self._clients: dict[str, Any] = {}
 
     def _spin(self) -> None:
         from rclpy.executors import ExternalShutdownException
@@ -200,6 +201,59 @@ class RosClient:
         self._rclpy.try_shutdown(context=self.context)
         self._thread.join(timeout=2.0)
         self.raise_error()
+
+    # services
+    def call(self, srv_type: Any, name: str, request: Any, timeout: float = 20.0, resend_s: float | None = 2.0,
+             done: Callable[[], bool] | None = None) -> Any:
+        """Return the answer of service `name`; TimeoutError after `timeout` s.
+
+        One client per service for the client's lifetime (a new client is a new DDS endpoint the
+        server must discover before it can answer). Fast DDS drops the answer to a client whose
+        reader the server has not matched within 100 ms (ros2/rmw_fastrtps#390, #467), which on a
+        loaded machine happens: without an answer in `resend_s` the request is sent again, for
+        requests that are idempotent (resend_s=None: not). `done()` true meanwhile -- e.g. the
+        lifecycle state reached -- ends the wait with None: the lost answer's work was done.
+        """
+        if name not in self._clients:
+            self._clients[name] = self.node.create_client(srv_type, name)
+        cli = self._clients[name]
+        self.wait_for(cli.service_is_ready, timeout, f"service {name}")
+        end = time.monotonic() + timeout
+        futures = [cli.call_async(request)]
+        sent = time.monotonic()
+        while True:
+            self.raise_error()
+            for f in futures:
+                if f.done():
+                    return f.result()
+            now = time.monotonic()
+            if now > end:
+                raise TimeoutError(f"no answer of {name} after {timeout} s ({len(futures)} requests)")
+            if resend_s is not None and now - sent > resend_s:
+                if done is not None and done():
+                    return None
+                futures.append(cli.call_async(request))
+                sent = now
+            time.sleep(0.01)
+
+    def lifecycle_state(self, node: str, timeout: float = 20.0) -> str:
+        from lifecycle_msgs.srv import GetState
+
+        return self.call(GetState, f"{node}/get_state", GetState.Request(), timeout).current_state.label
+
+    def lifecycle_change(self, node: str, transition: int, goal: str, timeout: float = 20.0) -> bool:
+        """Transition `node` (lifecycle_msgs Transition id) to the state labelled `goal`; the answer's success.
+
+        A transition is not idempotent (a second CONFIGURE from `inactive` is refused): a lost
+        answer is looked for in the node's state before the request is sent again.
+        """
+        from lifecycle_msgs.srv import ChangeState
+
+        req = ChangeState.Request()
+        req.transition.id = transition
+        res = self.call(ChangeState, f"{node}/change_state", req, timeout,
+                        done=lambda: self.lifecycle_state(node, timeout) == goal)
+        return True if res is None else bool(res.success)
 
     # topics
     def subscribe(self, topic: str, msg_type: Any, qos: Any = None, transform: Callable[[Any], Any] | None = None

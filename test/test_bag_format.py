@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from bag_check import _deserialize, assert_same_as_rosbags
+from bag_check import assert_same_as_rosbags, deserialize
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rclpy.serialization import serialize_message
@@ -170,7 +170,7 @@ def test_three_readers_agree(bag: Path) -> None:
         conns = {c.topic: c for c in ar.connections}
         assert conns["/joint_states"].msgcount == 2000
         msgs = ar.messages(connections=[conns["/voltage_command"]])
-        vals = [_deserialize(bytes(raw), c.msgtype).effort[0] for c, _, raw in msgs]
+        vals = [deserialize(bytes(raw), c.msgtype).effort[0] for c, _, raw in msgs]
     np.testing.assert_array_equal(vals, ours_u)
 
 

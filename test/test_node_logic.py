@@ -31,7 +31,7 @@ from sensor_msgs.msg import JointState
 
 from servo_fts.core.plant import RPM_PER_RAD_S
 from servo_fts.core.supervisor import Mode
-from servo_fts.nodes.msgs import JOINT_NAME, stamp
+from servo_fts.nodes.msgs import ERROR, JOINT_NAME, stamp
 
 
 @pytest.fixture
@@ -249,4 +249,48 @@ def test_a_misspelt_parameter_override_is_found(ctx):
 
     node = controller(ctx, **{"adftsmc2.p11": 3.0})
     assert undeclared_overrides(node) == ["adftsmc2.p11"]
+    node.destroy_node()
+
+
+def test_a_driver_stall_runs_the_sim_motor_on_the_held_voltage_then_0v_and_says_so(ctx, monkeypatch):
+    """Through a 200 ms stall of the real-time driver the motor had the voltage held from the last
+    tick for sim_watchdog_s (50 ms), then 0 V (the bridge's watchdog); the new command acts only
+    from the tick that sent it. The 0 V is an ERROR at once and in the next periodic report.
+    """
+    from servo_fts.backends import SimBackend
+    from servo_fts.nodes import driver as drv
+
+    clock = [1000.0]
+    monkeypatch.setattr(drv.time, "monotonic", lambda: clock[0])
+    node = drv.DriverNode(context=ctx, parameter_overrides=[Parameter("rate_hz", value=1000.0)])
+    sent = []
+    monkeypatch.setattr(node.pub_diag, "publish", lambda arr: sent.append(arr))
+
+    def tick(u: float, dt: float) -> None:
+        clock[0] += dt
+        cmd = JointState(name=[JOINT_NAME], effort=[u])
+        cmd.header.stamp = node.get_clock().now().to_msg()
+        node._on_command(cmd)
+        node._tick()
+
+    replica = SimBackend()
+    for _ in range(1500):
+        tick(1.0, 1e-3)
+        replica.step(1.0, 1e-3)
+    tick(2.0, 0.200)  # the stall: the command of the late tick is 2 V
+    for u, dt in ((1.0, 0.050), (0.0, 0.149), (2.0, 0.001)):  # held, watchdog, the new command
+        expected = replica.step(u, dt)
+    assert abs(node._last_sample.velocity - expected.velocity) * RPM_PER_RAD_S < 2.0
+    now = [s for a in sent for s in a.status if s.name == "servo_fts: driver"]
+    assert now and now[-1].level == bytes([ERROR])
+    assert "loop stalled 199 ms" in now[-1].message, now[-1].message
+    sent.clear()
+    tick(2.0, 1e-3)
+    node._on_diagnostics_timer()
+    periodic = [s for a in sent for s in a.status if s.name == "servo_fts: driver"][-1]
+    assert periodic.level == bytes([ERROR]) and "running again" in periodic.message, periodic.message
+    sent.clear()
+    tick(2.0, 1e-3)
+    node._on_diagnostics_timer()
+    assert [s for a in sent for s in a.status if s.name == "servo_fts: driver"][-1].message == "running"
     node.destroy_node()

@@ -169,27 +169,11 @@ def _lifecycle_activate(h, node: str = "/driver", cycle: bool = False) -> str:
     stall of a loaded box), and stays at 0 V until an operator activates it again; the controller,
     fed no motion meanwhile, declares loss of control and stops at 0 V until it is activated again.
     """
-    from lifecycle_msgs.srv import ChangeState, GetState
-
-    def call(srv_type, name, req):
-        cli = h.client.node.create_client(srv_type, f"{node}/{name}")
-        try:
-            assert cli.wait_for_service(timeout_sec=10.0), f"{node}/{name} not available"
-            fut = cli.call_async(req)
-            h.client.wait_for(fut.done, 10.0, f"{node}/{name}")
-            return fut.result()
-        finally:
-            h.client.node.destroy_client(cli)
-
-    state = call(GetState, "get_state", GetState.Request()).current_state.label
-    steps = (("active", 4),) if cycle else ()  # DEACTIVATE
-    for label, transition in (*steps, ("unconfigured", 1), ("inactive", 3)):  # CONFIGURE, ACTIVATE
-        now = call(GetState, "get_state", GetState.Request()).current_state.label
-        if now == label:
-            req = ChangeState.Request()
-            req.transition.id = transition
-            if not call(ChangeState, "change_state", req).success:
-                return f"{state} (activation refused, see the node's log)"
+    state = h.client.lifecycle_state(node)
+    steps = (("active", 4, "inactive"),) if cycle else ()  # DEACTIVATE
+    for label, transition, goal in (*steps, ("unconfigured", 1, "inactive"), ("inactive", 3, "active")):
+        if h.client.lifecycle_state(node) == label and not h.client.lifecycle_change(node, transition, goal):
+            return f"{state} (activation refused, see the node's log)"
     return state
 
 

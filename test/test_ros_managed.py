@@ -30,7 +30,6 @@ import time
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from lifecycle_msgs.msg import Transition
-from lifecycle_msgs.srv import ChangeState, GetState
 from ros_harness import ROOT, RosHarness, level, ros_env, statuses, values
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -43,22 +42,18 @@ DRV = "servo_fts: driver"
 
 
 def call(h: RosHarness, srv_type, name: str, request, timeout: float = 20.0):
-    cli = h.client.node.create_client(srv_type, name)
-    try:
-        h.client.wait_for(lambda: cli.service_is_ready(), timeout, f"service {name}")
-        fut = cli.call_async(request)
-        h.client.wait_for(fut.done, timeout, f"answer of {name}")
-        return fut.result()
-    finally:
-        h.client.node.destroy_client(cli)
+    return h.client.call(srv_type, name, request, timeout)
+
+
+GOAL = {1: "inactive", 2: "unconfigured", 3: "active", 4: "inactive"}  # lifecycle_msgs Transition ids
 
 
 def transition(h: RosHarness, node: str, tid: int) -> bool:
-    return call(h, ChangeState, f"/{node}/change_state", ChangeState.Request(transition=Transition(id=tid))).success
+    return h.client.lifecycle_change(f"/{node}", tid, GOAL.get(tid, "finalized"))
 
 
 def state(h: RosHarness, node: str) -> str:
-    return call(h, GetState, f"/{node}/get_state", GetState.Request()).current_state.label
+    return h.client.lifecycle_state(f"/{node}")
 
 
 class Answerer:

@@ -23,27 +23,32 @@ achieved loop rate throughout. bench/bench_realtime.py runs the same longer and 
 
 from __future__ import annotations
 
+import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from ros_harness import RosHarness, level, statuses, values
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
 
 from servo_fts.core.laws import LAW_NAMES
 from servo_fts.core.plant import RPM_PER_RAD_S
 from servo_fts.nodes.msgs import ERROR, SIGNAL_QOS
+from servo_fts.processes import NodeProcess
 
 SETPOINT = 1200.0  # rpm
 BAND = 250.0  # rpm: the documented band under load (docs/ros.md)
 SETTLE_S = 1.5  # s after the first sample before the band applies
 RUN_S = 8.0  # s of loaded running per law
+COVER_S = 2.0  # s: an ERROR this close to an excursion (4 diagnostics periods) is the one that covers it
 CATCH_S = 3.0  # s from the unstable law's start to the ERROR naming the loss of control (docs/ros.md)
 
 
@@ -58,37 +63,108 @@ def stop_all(procs) -> None:
         p.wait(5)
 
 
-def judge(speeds: list[tuple[float, float]], applied: list[tuple[float, float]], diags) -> str:
-    """'held' or 'stopped' (with the reason), else raise: a reversal, or out of band with no ERROR."""
-    t0 = speeds[0][0]
-    w = np.array([v for t, v in speeds if t > t0 + SETTLE_S])
-    assert w.size > 100, "too few samples"
-    assert w.min() > -50.0, f"reversal: {w.min():.0f} rpm"
-    errors = [s for s in diags if level(s) == ERROR]
-    out = np.abs(w - SETPOINT) > BAND
+def raised(cmd: list[str], priority: int = 30) -> list[str]:
+    """`cmd` at SCHED_FIFO `priority` where allowed (root with chrt): the observer below the loop's 40.
+
+    A test-side subscriber on the normal scheduler is starved by the busy cores it is watching: it
+    was measured to receive a few hundred of 10,000 samples, late, and a judge reading those judged
+    the start-up (the first samples arrived 1.8 s late and counted as "settled"). The recording is
+    made by the package's own recorder, raised like the rig's loop, and judged by sample stamps.
+    """
+    return ["chrt", "-f", str(priority), *cmd] if shutil.which("chrt") and os.geteuid() == 0 else cmd
+
+
+@dataclass
+class Run:
+    """What the bag holds, on the joint_states stamp time base (s)."""
+
+    t: np.ndarray  # sample stamps
+    speed: np.ndarray  # rpm
+    applied: np.ndarray  # V, effort[0] of joint_states
+    errors: list[tuple[float, str, str]]  # (stamp, status name, message) of every ERROR status
+    driver_rates: list[float]  # rate_hz_achieved of every `servo_fts: driver loop` status
+
+
+def read_run(bag: Path) -> Run:
+    from bag_check import deserialize
+    from rosbags.highlevel import AnyReader
+
+    t, w, u, errors, rates = [], [], [], [], []
+    with AnyReader([bag]) as ar:
+        for conn, _, raw in ar.messages():
+            if conn.topic == "/joint_states":
+                m = deserialize(bytes(raw), conn.msgtype)
+                t.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
+                w.append(m.velocity[0] * RPM_PER_RAD_S)
+                u.append(m.effort[0])
+            elif conn.topic == "/diagnostics":
+                m = deserialize(bytes(raw), conn.msgtype)
+                ts = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+                for st in m.status:
+                    if st.level == ERROR:
+                        errors.append((ts, st.name, st.message))
+                    if st.name == "servo_fts: driver loop":
+                        kv = {k.key: k.value for k in st.values}
+                        rates.append(float(kv["rate_hz_achieved"]))
+    order = np.argsort(t, kind="stable")
+    return Run(np.asarray(t)[order], np.asarray(w)[order], np.asarray(u)[order], errors, rates)
+
+
+def episodes(t: np.ndarray, out: np.ndarray, merge_s: float = 0.5) -> list[tuple[float, float]]:
+    """Return the (start, end) stamps of the runs of out-of-band samples, gaps under merge_s merged."""
+    spans: list[list[float]] = []
+    for ti in t[out]:
+        if spans and ti - spans[-1][1] < merge_s:
+            spans[-1][1] = ti
+        else:
+            spans.append([ti, ti])
+    return [(a, b) for a, b in spans]
+
+
+def judge(run: Run) -> str:
+    """'held', 'recovered' or 'stopped' (with the ERROR that said so), else raise.
+
+    Failures: a reversal; a speed outside the band with no ERROR from the loop within COVER_S of
+    it; an ERROR'd excursion that neither came back into the band nor ended at 0 V.
+    """
+    assert run.t.size > 1000, f"only {run.t.size} samples recorded"
+    k = int(run.speed.argmin())
+    assert run.speed[k] > -50.0, f"reversal: {run.speed[k]:.0f} rpm at {run.t[k] - run.t[0]:.3f} s"
+    out = np.abs(run.speed - SETPOINT) > BAND
     if not out.any():
         return "held"
-    assert errors, f"{out.mean():.1%} of samples outside +-{BAND:g} rpm with no ERROR on /diagnostics"
-    assert applied and applied[-1][1] == 0.0, "out of band with an ERROR, but the motor was not stopped"
-    return "stopped: " + errors[0].message
+    said = []
+    for a, b in episodes(run.t, out):
+        cover = [e for e in run.errors if a - COVER_S <= e[0] <= b + COVER_S]
+        assert cover, (f"{run.speed[(run.t >= a) & (run.t <= b)].min():.0f} rpm, outside +-{BAND:g} rpm of the set "
+                       f"point over {a - run.t[0]:.2f}-{b - run.t[0]:.2f} s, with no ERROR on /diagnostics")
+        said.append(cover[0][2])
+    tail = run.t > run.t[-1] - 0.5
+    if not out[tail].any():
+        return "recovered after: " + "; ".join(said)
+    assert run.applied[-1] == 0.0, "out of band at the end with an ERROR, but the motor was not stopped"
+    return "stopped: " + "; ".join(said)
 
 
 def run_loaded(tmp_path, law: str, disturb: str) -> str:
+    bag = tmp_path / "run"
     with RosHarness(tmp_path) as h:
         procs = [h.start("driver", {"diagnostics_period_s": 0.5}),
                  h.start("controller", {"controller_type": law, "setpoint_rpm": SETPOINT}),
                  h.start("eta_monitor")]
         js = h.client.subscribe("/joint_states", JointState, SIGNAL_QOS,
                                 transform=lambda m: m.velocity[0] * RPM_PER_RAD_S)
-        applied = h.client.subscribe("/applied_voltage", Float64, SIGNAL_QOS, transform=lambda m: m.data)
-        diag = h.client.subscribe("/diagnostics", DiagnosticArray)
         h.client.wait_for(lambda: len(js) > 100 and abs(js.last() - SETPOINT) < 50.0, 60, "set point",
                           procs=procs)
+        rec = NodeProcess(raised([*h.command("record"), "-o", str(bag), "--duration", str(RUN_S), "--no-params",
+                                  "--topics", "joint_states", "diagnostics", "--wait-for", "joint_states"]),
+                          h.env, tmp_path / "record.log")
+        h.procs.append(rec)
+        h.client.wait_for(lambda: "record: recording" in rec.output(), 60, "the recorder", procs=[rec, *procs])
         load = busy_cores(2) if disturb == "load" else []
         rng = random.Random(law)
         try:
-            t_end = time.monotonic() + RUN_S
-            while time.monotonic() < t_end:
+            while rec.alive():
                 if disturb == "sigstop":
                     time.sleep(rng.uniform(0.5, 1.5))
                     procs[1].kill(signal.SIGSTOP)
@@ -101,12 +177,13 @@ def run_loaded(tmp_path, law: str, disturb: str) -> str:
         finally:
             if load:
                 stop_all(load)
-        drv_loop = statuses(diag, "servo_fts: driver loop")
-        assert drv_loop and all("rate_hz_achieved" in values(s) for s in drv_loop)
-        rates = [float(values(s)["rate_hz_achieved"]) for s in drv_loop]
-        all_diags = [s for arr in diag.messages() for s in arr.status]
-        verdict = judge(js.items(), applied.items(), all_diags)
-        print(f"{law} under {disturb}: {verdict}; driver loop {min(rates):.0f}-{max(rates):.0f} Hz")
+        rec.proc.wait(30)
+        assert rec.proc.returncode == 0, rec.output()[-2000:]
+        run = read_run(bag)
+        assert run.driver_rates, "no driver loop status recorded"
+        verdict = judge(run)
+        print(f"{law} under {disturb}: {verdict}; driver loop {min(run.driver_rates):.0f}-"
+              f"{max(run.driver_rates):.0f} Hz; {run.t.size} samples in {run.t[-1] - run.t[0]:.1f} s")
         return verdict
 
 

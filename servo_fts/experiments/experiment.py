@@ -66,30 +66,60 @@ STALL_S = 30.0  # s without a new sample: the loop is stuck, not slow
 CONFIGURE, ACTIVATE, DEACTIVATE = 1, 3, 4  # lifecycle_msgs/msg/Transition ids
 
 
-def _change_state(node: Any, ex: Any, remote: str, transition: int, check: Any) -> None:
-    """One lifecycle transition of `remote` (as `ros2 lifecycle set`); BagError if refused."""
-    from lifecycle_msgs.srv import ChangeState
+GOAL_STATE = {CONFIGURE: "inactive", ACTIVATE: "active", DEACTIVATE: "inactive"}
+RESEND_S = 2.0  # s without an answer before a lost one is looked for in the node's state
 
-    client = node.create_client(ChangeState, f"{remote}/change_state")
-    try:
-        end = time.monotonic() + READY_TIMEOUT
+
+def _change_state(node: Any, ex: Any, remote: str, transition: int, check: Any) -> None:
+    """One lifecycle transition of `remote` (as `ros2 lifecycle set`); BagError if refused.
+
+    Fast DDS drops the answer to a client whose response reader the server has not matched
+    within 100 ms (ros2/rmw_fastrtps#390, #467) -- a loaded machine's discovery is slower. A
+    transition is not idempotent, so without an answer after RESEND_S the node's state is read
+    (get_state, idempotent, asked again likewise): reached is done, else the request goes again.
+    """
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    end = time.monotonic() + READY_TIMEOUT
+
+    def answer(client: Any, request: Any, what: str, idempotent_done: Any = None) -> Any:
         while not client.service_is_ready():
             if time.monotonic() > end:
-                raise BagError(f"{remote}/change_state is not available after {READY_TIMEOUT} s")
+                raise BagError(f"{remote}/{what} is not available after {READY_TIMEOUT} s")
             check()
             ex.spin_once(timeout_sec=0.05)
+        futures = [client.call_async(request)]
+        sent = time.monotonic()
+        while True:
+            for f in futures:
+                if f.done():
+                    return f.result()
+            now = time.monotonic()
+            if now > end:
+                raise BagError(f"{remote}: {what} got no answer in {READY_TIMEOUT} s")
+            if now - sent > RESEND_S:
+                if idempotent_done is not None and idempotent_done():
+                    return None
+                futures.append(client.call_async(request))
+                sent = now
+            check()
+            ex.spin_once(timeout_sec=0.05)
+
+    client = node.create_client(ChangeState, f"{remote}/change_state")
+    state_client = node.create_client(GetState, f"{remote}/get_state")
+    try:
+        def reached() -> bool:
+            got = answer(state_client, GetState.Request(), "get_state")
+            return got.current_state.label == GOAL_STATE.get(transition)
+
         req = ChangeState.Request()
         req.transition.id = transition
-        future = client.call_async(req)
-        while not future.done():
-            if time.monotonic() > end:
-                raise BagError(f"{remote}: lifecycle transition {transition} timed out")
-            check()
-            ex.spin_once(timeout_sec=0.05)
-        if not future.result().success:
+        res = answer(client, req, f"lifecycle transition {transition}", reached)
+        if res is not None and not res.success:
             raise BagError(f"{remote} refused lifecycle transition {transition} (see its log)")
     finally:
         node.destroy_client(client)
+        node.destroy_client(state_client)
 
 
 def _settled_stamp(rec: Any, quiet_s: float = 0.05) -> int:

@@ -39,8 +39,11 @@ Modes
 * real time (lockstep:=false): a steady timer at rate_hz. Each tick applies the latest fresh
   command (0 V before the first, when not active, after command_timeout without one, or for a
   non-finite one) and steps the backend over the time that really passed since the last tick: a
-  late loop shows what a rig would show (the sim motor keeps turning; for a stall longer than
-  sim_watchdog_s the sim applies 0 V for the rest of it, as the bridge's watchdog would).
+  late loop shows what a rig would show: through a stall (a tick more than two periods late) the
+  sim motor runs on the voltage held from the last tick, as an amplifier holds it, and at 0 V after
+  sim_watchdog_s, as the bridge's watchdog would; the new command acts from the last period on.
+  Every 0 V the motor got unasked (a watchdog stall, a command timeout) is an ERROR on
+  /diagnostics when it happens and in the next periodic report, even once the loop runs again.
   Achieved rate, late and missed periods are on /diagnostics (WARN outside timing.rate_tolerance);
   a loop below timing.min_rate_fraction of its rate for timing.overrun_s cannot keep up: 0 V,
   ERROR, and the driver leaves active.
@@ -232,6 +235,9 @@ class DriverNode(ManagedNode):
         self.fault_changed_at = math.nan
         self.timed_out = False
         self._u = 0.0
+        self._u_held = 0.0  # V the amplifier holds from the last tick: what a stall runs the sim motor on
+        self._unasked: list[str] = []  # 0 V events since the last periodic /diagnostics report
+        self.unasked_zero_events = 0
         self._last_cmd_wall = time.monotonic()
         self._first_cmd = False
         self._last_sample = Sample(0.0, math.nan, math.nan, 0.0, False)
@@ -520,22 +526,47 @@ class DriverNode(ManagedNode):
                 if not self.timed_out:
                     self.timed_out = True
                     self.command_timeouts += 1
-                    self.get_logger().error(f"no fresh command for {silent:.3f} s (command_timeout "
-                                            f"{self.params['command_timeout']:g} s): applying 0 V")
+                    self._zero_unasked(f"no fresh command for {silent:.3f} s (command_timeout "
+                                       f"{self.params['command_timeout']:g} s): 0 V")
             elif self._first_cmd:
                 if self.timed_out:
                     self.timed_out = False
                     self.get_logger().info("commands resumed")
                 u = self._u
-        be = self.backend
-        if self.is_sim and elapsed > self.params["sim_watchdog_s"]:
-            wd = self.params["sim_watchdog_s"]
-            be.step(u, wd)  # the rest of the stall at 0 V, as the bridge's watchdog would
-            self._step(0.0, elapsed - wd)
+        period = 1.0 / self.params["rate_hz"]
+        if self.is_sim and self.backend is not None and elapsed > 2.0 * period:
+            self._run_stall(elapsed - period)
+            self._step(u, period)
         else:
             self._step(u, elapsed)
+        self._u_held = u
+        be = self.backend
         if self.active and not self.is_sim and not getattr(be, "armed_wanted", True):
             self._leave_active(f"serial link lost or rig disarmed: {be.disarm_reason}")
+
+    def _run_stall(self, stall: float) -> None:
+        """Run the sim motor through `stall` s in which no tick ran: on the held voltage, then 0 V.
+
+        The voltage of the new tick cannot have acted before it: an amplifier held the last one,
+        and the bridge's watchdog cuts it after sim_watchdog_s.
+        """
+        wd = self.params["sim_watchdog_s"]
+        held = self._u_held
+        if stall <= wd or held == 0.0:
+            self.backend.step(held, stall)
+            return
+        self.backend.step(held, wd)
+        self.backend.step(0.0, stall - wd)
+        self._zero_unasked(f"loop stalled {stall * 1e3:.0f} ms: 0 V for the {(stall - wd) * 1e3:.0f} ms beyond "
+                           f"sim_watchdog_s ({wd:g} s)")
+
+    def _zero_unasked(self, what: str) -> None:
+        """Say it at once, and keep it for the next periodic report: a 0 V nobody asked for."""
+        self.unasked_zero_events += 1
+        if len(self._unasked) < 20:
+            self._unasked.append(what)
+        self.get_logger().error(what)
+        self._publish_diagnostics()
 
     def _step(self, u: float, dt: float | None) -> None:
         be = self.backend
@@ -589,9 +620,9 @@ class DriverNode(ManagedNode):
             if level == msgs.ERROR and self.active:
                 self._leave_active(message)
                 return
-        self._publish_diagnostics()
+        self._publish_diagnostics(periodic=True)
 
-    def _publish_diagnostics(self) -> None:
+    def _publish_diagnostics(self, periodic: bool = False) -> None:
         now = time.monotonic()
         s = self._last_sample
         silent = now - self._last_cmd_wall
@@ -608,6 +639,9 @@ class DriverNode(ManagedNode):
             level, message = msgs.WARN, "lock-step: waiting for the first command"
         elif not self.lockstep and not self._first_cmd:
             level, message = msgs.WARN, "waiting for the first command: 0 V"
+        elif self._unasked:
+            more = f" (+{len(self._unasked) - 1} more)" if len(self._unasked) > 1 else ""
+            level, message = msgs.ERROR, f"{self._unasked[0]}{more}; running again"
         elif not s.ok:
             level, message = msgs.WARN, "backend reports an untrustworthy sample"
         values: dict[str, object] = {
@@ -619,7 +653,7 @@ class DriverNode(ManagedNode):
             "fault_changed_at": self.fault_changed_at, "extra_commands": self.extra_commands,
             "command_timeout": self.params["command_timeout"], "command_timeouts": self.command_timeouts,
             "timeout_ticks": self.timeout_ticks, "command_age_s": silent if self._first_cmd else math.nan,
-            "estop_latched": int(self.estopped),
+            "estop_latched": int(self.estopped), "unasked_zero_events": self.unasked_zero_events,
             "scheduler": self.scheduler,
         }
         for f in FAULT_FIELDS:
@@ -639,6 +673,8 @@ class DriverNode(ManagedNode):
                 "overrun_s": self.timing_params.overrun_s}, self.hardware_id))
         stamp = msgs.stamp(s.t) if self.lockstep else self.get_clock().now().to_msg()
         self.pub_diag.publish(msgs.diagnostic_array(stamp, statuses))
+        if periodic:
+            self._unasked.clear()
 
     def destroy_node(self) -> None:
         try:
