@@ -15,10 +15,11 @@
 """Real time as a rig lives it: the three nodes at 1 kHz with both cores saturated by other work, and
 separately with the controller frozen by SIGSTOP for 50-200 ms at random times, for every law.
 
-What must hold (docs/ros.md, "Real time under load"): after the start the speed stays within BAND
-of the set point, or the system stops at 0 V with an ERROR on /diagnostics -- never a reversal,
-never a speed outside the band while every diagnostic says OK. The driver's diagnostics report the
-achieved loop rate throughout. bench/bench_realtime.py runs the same longer and reports late periods.
+What must hold (docs/ros.md, "Real time under load"), judged on a recording read back with rosbags
+and on sample stamps: the speed stays within BAND of the set point, or every excursion is named
+by an ERROR on /diagnostics and ends back in the band or at 0 V -- never a reversal, never a speed
+outside the band while every diagnostic says OK. The driver's diagnostics report the achieved
+loop rate throughout. bench/bench_realtime.py runs the same longer and reports late periods.
 """
 
 from __future__ import annotations
