@@ -22,7 +22,9 @@ Phases (each `--duration` s, one after the other, same machine, same DDS setting
    round-trip time = receive - send (CLOCK_MONOTONIC in one process);
 3. the loop: the real `controller` executable (separate process, real-time mode, adftsmc2 at
    1000 rpm) against the driver node, run here with its timer and command callback
-   instrumented (the same DriverNode class the `driver` executable runs).
+   instrumented (the same managed DriverNode class the `driver` executable runs), twice: with
+   the chosen control-path QoS (reliable, keep last 10) and with the alternative (best effort,
+   keep last 1, set through the nodes' qos_overrides.* parameters).
    Period jitter = tick interval - 1 ms; sensor-to-command latency = arrival of a
    voltage_command - publication of the joint_states it answers (the round trip through the
    controller, to compare with the ping-pong RTT).
@@ -145,7 +147,21 @@ def phase_pingpong(duration: float, env: dict[str, str]) -> dict[str, float]:
     return out
 
 
-def phase_loop(duration: float, env: dict[str, str], log_dir: Path) -> dict[str, float]:
+# The alternative to the chosen control-path QoS (reliable, keep last 10: servo_fts.nodes.msgs.CONTROL_QOS
+# and SIGNAL_QOS): the sensor-data convention, best effort, keep last 1, on all four endpoints.
+BEST_EFFORT = {"reliability": "best_effort", "history": "keep_last", "depth": 1}
+ENDPOINTS = {"driver": ("/joint_states.publisher", "/voltage_command.subscription"),
+             "controller": ("/joint_states.subscription", "/voltage_command.publisher")}
+
+
+def qos_params(node: str, qos: str) -> dict[str, object]:
+    if qos == "chosen":
+        return {}
+    return {f"qos_overrides.{e}.{k}": v for e in ENDPOINTS[node] for k, v in BEST_EFFORT.items()}
+
+
+def phase_loop(duration: float, env: dict[str, str], log_dir: Path, qos: str = "chosen") -> dict[str, float]:
+    from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
 
     from servo_fts.nodes.driver import DriverNode
@@ -155,7 +171,7 @@ def phase_loop(duration: float, env: dict[str, str], log_dir: Path) -> dict[str,
             self.ticks: list[float] = []
             self.latency: list[float] = []
             self._t_pub = None
-            super().__init__()
+            super().__init__(parameter_overrides=[Parameter(k, value=v) for k, v in qos_params("driver", qos).items()])
 
         def _tick(self):
             self.ticks.append(time.perf_counter())
@@ -170,7 +186,9 @@ def phase_loop(duration: float, env: dict[str, str], log_dir: Path) -> dict[str,
 
     exe = ROOT / "install" / "servo_fts" / "lib" / "servo_fts" / "controller"
     log = open(log_dir / "bench_controller.log", "wb")
-    ctrl = subprocess.Popen([str(exe), "--ros-args", "-p", "controller_type:=adftsmc2", "-p", "setpoint_rpm:=1000.0"],
+    extra = [a for k, v in qos_params("controller", qos).items() for a in ("-p", f"{k}:={v}")]
+    ctrl = subprocess.Popen([str(exe), "--ros-args", "-p", "controller_type:=adftsmc2", "-p", "setpoint_rpm:=1000.0",
+                             *extra],
                             env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         drv = InstrumentedDriver()
@@ -197,6 +215,21 @@ def phase_loop(duration: float, env: dict[str, str], log_dir: Path) -> dict[str,
     out["answered_share"] = lat.size / max(1, len(ticks))
     out["final_speed_rpm"] = float(np.mean(speeds[-100:]) * 60 / (2 * np.pi)) if speeds else float("nan")
     return out
+
+
+QOS_LABEL = {"chosen": "reliable, keep last 10 (chosen)", "best_effort": "best effort, keep last 1"}
+
+
+def loop_rows(qos: str, loop: dict[str, float]) -> list[str]:
+    q = QOS_LABEL[qos]
+    return [
+        f"| driver + controller, {q}: driver period jitter (us) | {loop['period_median']:.0f} "
+        f"| {loop['period_p99']:.0f} | {loop['period_max']:.0f} | {loop['period_late_share']:.2%} "
+        f"| mean rate {loop['period_rate_hz']:.1f} Hz |",
+        f"| driver + controller, {q}: sensor-to-command latency (us) | {loop['latency_median']:.0f} "
+        f"| {loop['latency_p99']:.0f} | {loop['latency_max']:.0f} | | {loop['answered_share']:.1%} of samples "
+        f"answered before the next tick; speed {loop['final_speed_rpm']:.0f} rpm (set 1000) |",
+    ]
 
 
 def compute_time() -> dict[str, float]:
@@ -242,7 +275,7 @@ def main() -> None:
     try:
         timer = phase_timer(args.duration)
         ping = phase_pingpong(args.duration, env)
-        loop = phase_loop(args.duration, env, log_dir)
+        loops = {q: phase_loop(args.duration, env, log_dir, q) for q in ("chosen", "best_effort")}
     finally:
         rclpy.try_shutdown()
         lease.release()
@@ -260,14 +293,16 @@ def main() -> None:
         f"| {ping['period_max']:.0f} | {ping['period_late_share']:.2%} | mean rate {ping['period_rate_hz']:.1f} Hz |",
         f"| bare two-process ping-pong: round trip (us) | {ping['rtt_median']:.0f} | {ping['rtt_p99']:.0f} "
         f"| {ping['rtt_max']:.0f} | | {ping['rtt_n']} replies |",
-        f"| driver + controller: driver period jitter (us) | {loop['period_median']:.0f} | {loop['period_p99']:.0f} "
-        f"| {loop['period_max']:.0f} | {loop['period_late_share']:.2%} | mean rate {loop['period_rate_hz']:.1f} Hz |",
-        f"| driver + controller: sensor-to-command latency (us) | {loop['latency_median']:.0f} "
-        f"| {loop['latency_p99']:.0f} | {loop['latency_max']:.0f} | | {loop['answered_share']:.1%} of samples "
-        f"answered before the next tick; speed {loop['final_speed_rpm']:.0f} rpm (set 1000) |",
+        *(row for q, loop in loops.items() for row in loop_rows(q, loop)),
         f"| core SpeedController.step compute (us) | pi {comp['pi']:.1f}, adftsmc2 {comp['adftsmc2']:.1f}, "
         f"sta {comp['sta']:.1f} | | | | median of 20000 steps, no ROS |",
     ]
+    chosen = loops["chosen"]
+    met = chosen["period_p99"] <= 1.2 * timer["p99"] and chosen["period_late_share"] < 0.01
+    verdict = "met" if met else "NOT met"
+    lines += ["", f"Goal (issue 14: driver period jitter p99 <= 1.2 x the bare timer's, < 1 % late periods) with the "
+              f"chosen QoS: {verdict} ({chosen['period_p99']:.0f} us vs {1.2 * timer['p99']:.0f} us, "
+              f"{chosen['period_late_share']:.2%} late)."]
     text = "\n".join(lines)
     print(text)
     if args.out:

@@ -252,6 +252,28 @@ def test_a_misspelt_parameter_override_is_found(ctx):
     node.destroy_node()
 
 
+def test_the_control_path_qos_is_overridden_the_ros_way_and_a_misspelt_override_is_found(ctx):
+    from rclpy.qos import ReliabilityPolicy
+
+    from servo_fts.nodes.driver import DriverNode
+    from servo_fts.nodes.params import undeclared_overrides
+
+    be = {"qos_overrides./joint_states.publisher.reliability": "best_effort",
+          "qos_overrides./joint_states.publisher.depth": 1}
+    node = DriverNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in be.items()])
+    assert node.pub_js.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert node.pub_js.qos_profile.depth == 1
+    assert undeclared_overrides(node) == []
+    res = node.set_parameters([Parameter("qos_overrides./joint_states.publisher.depth", value=5)])[0]
+    assert not res.successful and "read-only" in res.reason  # a start-up choice, as everywhere in ROS
+    node.destroy_node()
+    ctl = controller(ctx, **{"qos_overrides./joint_states.subscription.reliabilty": "best_effort",
+                             "qos_overrides./controller_signals.publisher.depth": 5})
+    assert undeclared_overrides(ctl) == ["qos_overrides./controller_signals.publisher.depth",
+                                         "qos_overrides./joint_states.subscription.reliabilty"]
+    ctl.destroy_node()
+
+
 def test_a_driver_stall_runs_the_sim_motor_on_the_held_voltage_then_0v_and_says_so(ctx, monkeypatch):
     """Through a 200 ms stall of the real-time driver the motor had the voltage held from the last
     tick for sim_watchdog_s (50 ms), then 0 V (the bridge's watchdog); the new command acts only

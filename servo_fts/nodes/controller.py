@@ -71,7 +71,7 @@ from servo_fts.core.supervisor import Mode, SupervisedController, SupervisorPara
 from servo_fts.core.timing import AgeStats, LoopTiming, TimingParams
 from servo_fts.nodes import msgs
 from servo_fts.nodes.params import ManagedNode, declare, declare_dataclass, descriptor, finite
-from servo_fts.nodes.runtime import PASS_THROUGH, run_node
+from servo_fts.nodes.runtime import passes_through, run_node
 
 U_LIMIT_MAX = 2.5  # V, the PMS input range
 SETPOINT_MAX = 5000.0  # rpm
@@ -250,7 +250,8 @@ class ControllerNode(ManagedNode):
         self._samples_seen = 0  # pms_motor samples received (the source check's rate)
         self._src_t, self._src_samples, self._src_back = time.monotonic(), 0, 0
 
-        self.pub_u = self.create_publisher(JointState, "voltage_command", msgs.CONTROL_QOS)
+        self.pub_u = self.create_publisher(JointState, "voltage_command", msgs.CONTROL_QOS,
+                                          qos_overriding_options=msgs.control_overrides())
         qos = msgs.signal_qos(self._sim_time())  # sim time: a lock-step driver
         self.pub_eta = self.create_publisher(Float64, "eta_hat", qos)
         self.pub_sig = self.create_publisher(Float64MultiArray, "controller_signals", qos)
@@ -258,7 +259,8 @@ class ControllerNode(ManagedNode):
         self._eta_msg = Float64()
         self._sig_msg = msgs.new_signals_msg()
         self.pub_diag = self.create_publisher(msgs.DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(JointState, "joint_states", self._on_joint_states, msgs.CONTROL_QOS)
+        self.create_subscription(JointState, "joint_states", self._on_joint_states, msgs.CONTROL_QOS,
+                                 qos_overriding_options=msgs.control_overrides())
         self.create_subscription(Float64, "setpoint_rpm", self._on_setpoint, 10)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.01, self._watchdog, clock=steady)
@@ -314,7 +316,7 @@ class ControllerNode(ManagedNode):
             base = self._pending if self._pending is not None else self.config
             values = dict(base.values)
             for p in parameters:
-                if p.name in PASS_THROUGH:
+                if passes_through(p.name):
                     continue
                 if p.name not in values:
                     return SetParametersResult(successful=False, reason=f"{p.name}: cannot be changed at runtime")

@@ -83,7 +83,7 @@ from servo_fts.core.plant import PMSParams, SensorParams
 from servo_fts.core.timing import LoopTiming, TimingParams
 from servo_fts.nodes import msgs
 from servo_fts.nodes.params import ManagedNode, declare, declare_dataclass, descriptor, field_descriptors
-from servo_fts.nodes.runtime import PASS_THROUGH, run_node
+from servo_fts.nodes.runtime import passes_through, run_node
 
 BACKENDS = ("sim", "serial")
 FAULT_FIELDS = ("eta", "actuator_effectiveness", "actuator_bias", "sensor_gain", "sensor_bias", "sensor_stuck",
@@ -255,12 +255,14 @@ class DriverNode(ManagedNode):
         self._js.effort = [0.0]
         self._u_msg = Float64()
         self._clock_msg = Clock()
-        self.pub_js = self.create_publisher(JointState, "joint_states", msgs.signal_qos(self.lockstep))
+        self.pub_js = self.create_publisher(JointState, "joint_states", msgs.signal_qos(self.lockstep),
+                                            qos_overriding_options=msgs.control_overrides())
         self.pub_u = self.create_publisher(Float64, "applied_voltage", msgs.signal_qos(self.lockstep))
         self.pub_faults = self.create_publisher(msgs.DiagnosticArray, "fault_events", msgs.EVENT_QOS)
         self.pub_diag = self.create_publisher(msgs.DiagnosticArray, "/diagnostics", 10)
         self.pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lockstep else None
-        self.create_subscription(JointState, "voltage_command", self._on_command, msgs.CONTROL_QOS)
+        self.create_subscription(JointState, "voltage_command", self._on_command, msgs.CONTROL_QOS,
+                                 qos_overriding_options=msgs.control_overrides())
         self.create_service(Trigger, "~/estop", self._on_estop)
         # The driver is the time source: its timers run on the steady clock, never on /clock (with
         # use_sim_time a lock-step driver would otherwise wait for itself).
@@ -409,7 +411,7 @@ class DriverNode(ManagedNode):
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         candidate = {}
         for p in parameters:
-            if p.name in PASS_THROUGH:
+            if passes_through(p.name):
                 continue
             if not p.name.startswith("fault."):
                 return SetParametersResult(successful=False, reason=f"{p.name}: cannot be changed at runtime")

@@ -21,6 +21,7 @@ from collections.abc import Iterable, Sequence
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -44,6 +45,16 @@ SIGNAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability
 # readers that must lose nothing keep 10 s of samples at 1 kHz. (KEEP_ALL was measured to fail
 # publish() -- "cannot publish data" -- once a stalled reader filled the writer's resource limits.)
 LOCKSTEP_SIGNAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def control_overrides() -> QoSOverridingOptions:
+    """QoS of the control path overridable at start-up, the ROS way (read-only parameters).
+
+    `-p qos_overrides./joint_states.publisher.reliability:=best_effort` (and `.depth`, `.history`)
+    on the driver, `qos_overrides./joint_states.subscription.*` on the controller, likewise for
+    voltage_command: how bench/bench_ros_timing.py measures the choice against the alternative.
+    """
+    return QoSOverridingOptions.with_default_policies()
 
 
 def signal_qos(lockstep: bool) -> QoSProfile:

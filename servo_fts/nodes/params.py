@@ -43,8 +43,9 @@ def undeclared_overrides(node: Node) -> list[str]:
     Reads rclpy's `_parameter_overrides` (not public API; test_node_logic pins it).
     """
     declared = set(node.get_parameters_by_prefix(""))
-    return sorted(n for n in getattr(node, "_parameter_overrides", {})
-                  if n not in declared and not n.startswith("qos_overrides."))
+    # qos_overrides.* of the overridable endpoints are declared (read-only) when they are made: any
+    # other one would change nothing, like a misspelt name.
+    return sorted(n for n in getattr(node, "_parameter_overrides", {}) if n not in declared)
 
 
 class NamedRefusalMixin:
