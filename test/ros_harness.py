@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import shutil
 import sys
 import threading
 import time
@@ -113,6 +114,18 @@ def param_args(params: dict[str, Any] | None) -> list[str]:
             s = str(v)
         out += ["-p", f"{k}:={s}"]
     return out
+
+
+# -- real-time priority for the processes a test plays the world with ------------------------------
+def raised(cmd: list[str], priority: int = 40) -> list[str]:
+    """Return `cmd` run at SCHED_FIFO `priority` where allowed (root with chrt), else unchanged.
+
+    For what a test stands in for and a loaded PC never stalls on a rig: the bridge emulator (the
+    firmware on its microcontroller; at 40, as the driver) and the test's own recorder (at 30,
+    below the loop). On the normal scheduler they were measured to starve beside busy processes:
+    a 330 ms stall of the emulator tripped its heartbeat watchdog, and the driver left active.
+    """
+    return ["chrt", "-f", str(priority), *cmd] if shutil.which("chrt") and os.geteuid() == 0 else cmd
 
 
 # -- processes: the package's launcher (children in their own group, dying with the test process) ----

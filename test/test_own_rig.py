@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -227,15 +226,6 @@ def _exe(name: str) -> list[str]:
     return [str(path)]
 
 
-def _raised(cmd: list[str]) -> list[str]:
-    """Return the emulated bridge at real-time priority (SCHED_FIFO 40, what the driver's executable
-    gives its own threads), as the bridge's firmware on a real rig is: on a machine shared with
-    other work a 40 ms stall of either side drops the serial link (its 30 ms timeout). Unchanged
-    where that is not allowed (not root, no chrt).
-    """
-    return ["chrt", "-f", "40", *cmd] if shutil.which("chrt") and os.geteuid() == 0 else cmd
-
-
 def _bag_cost(bag: Path) -> float:
     """Return the tuning cost of a recorded run: measured speed and commanded voltage read from the bag."""
     from servo_fts.experiments.analyze import load_run
@@ -245,15 +235,15 @@ def _bag_cost(bag: Path) -> float:
 
 
 def test_own_rig_through_the_nodes(tmp_path):
-    from ros_harness import NodeProcess, RosHarness
+    from ros_harness import NodeProcess, RosHarness, raised
 
     link = tmp_path / "rig"
     with RosHarness(tmp_path) as h:
         # The rig runs in real time, as a real one: the emulated motor turns on its own 1 kHz clock.
         # Its watchdog at 2 s: a start-up stall of this loaded box must not disarm it (which, by
         # design, stays so until an operator re-activates the driver).
-        emu = NodeProcess(_raised([*_exe("bridge_emulator"), "--link", str(link), "--heartbeat-ms", "2000",
-                                   "--plant-param", f"J_t={RIG.J_t!r}", "--plant-param", f"d_k={RIG.d_k!r}"]),
+        emu = NodeProcess(raised([*_exe("bridge_emulator"), "--link", str(link), "--heartbeat-ms", "2000",
+                                  "--plant-param", f"J_t={RIG.J_t!r}", "--plant-param", f"d_k={RIG.d_k!r}"]),
                           h.env, tmp_path / "emulator.log")
         h.procs.append(emu)
         h.client.wait_for(lambda: link.exists(), 20, "the emulator's pty link", procs=[emu])

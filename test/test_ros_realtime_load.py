@@ -24,9 +24,7 @@ loop rate throughout. bench/bench_realtime.py runs the same longer and reports l
 
 from __future__ import annotations
 
-import os
 import random
-import shutil
 import signal
 import subprocess
 import sys
@@ -37,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from ros_harness import RosHarness, level, statuses, values
+from ros_harness import RosHarness, level, raised, statuses, values
 from sensor_msgs.msg import JointState
 
 from servo_fts.core.laws import LAW_NAMES
@@ -62,17 +60,6 @@ def stop_all(procs) -> None:
     for p in procs:
         p.kill()
         p.wait(5)
-
-
-def raised(cmd: list[str], priority: int = 30) -> list[str]:
-    """`cmd` at SCHED_FIFO `priority` where allowed (root with chrt): the observer below the loop's 40.
-
-    A test-side subscriber on the normal scheduler is starved by the busy cores it is watching: it
-    was measured to receive a few hundred of 10,000 samples, late, and a judge reading those judged
-    the start-up (the first samples arrived 1.8 s late and counted as "settled"). The recording is
-    made by the package's own recorder, raised like the rig's loop, and judged by sample stamps.
-    """
-    return ["chrt", "-f", str(priority), *cmd] if shutil.which("chrt") and os.geteuid() == 0 else cmd
 
 
 @dataclass
@@ -157,8 +144,10 @@ def run_loaded(tmp_path, law: str, disturb: str) -> str:
                                 transform=lambda m: m.velocity[0] * RPM_PER_RAD_S)
         h.client.wait_for(lambda: len(js) > 100 and abs(js.last() - SETPOINT) < 50.0, 60, "set point",
                           procs=procs)
+        # The recording the run is judged on, by the package's recorder below the loop: an in-process
+        # subscriber beside two busy cores got a few hundred of 10,000 samples, up to 1.8 s late.
         rec = NodeProcess(raised([*h.command("record"), "-o", str(bag), "--duration", str(RUN_S), "--no-params",
-                                  "--topics", "joint_states", "diagnostics", "--wait-for", "joint_states"]),
+                                  "--topics", "joint_states", "diagnostics", "--wait-for", "joint_states"], 30),
                           h.env, tmp_path / "record.log")
         h.procs.append(rec)
         h.client.wait_for(lambda: "record: recording" in rec.output(), 60, "the recorder", procs=[rec, *procs])

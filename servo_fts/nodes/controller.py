@@ -251,7 +251,7 @@ class ControllerNode(ManagedNode):
         self._src_t, self._src_samples, self._src_back = time.monotonic(), 0, 0
 
         self.pub_u = self.create_publisher(JointState, "voltage_command", msgs.CONTROL_QOS,
-                                          qos_overriding_options=msgs.control_overrides())
+                                           qos_overriding_options=msgs.control_overrides())
         qos = msgs.signal_qos(self._sim_time())  # sim time: a lock-step driver
         self.pub_eta = self.create_publisher(Float64, "eta_hat", qos)
         self.pub_sig = self.create_publisher(Float64MultiArray, "controller_signals", qos)

@@ -48,7 +48,7 @@ LOCKSTEP_SIGNAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, r
 
 
 def control_overrides() -> QoSOverridingOptions:
-    """QoS of the control path overridable at start-up, the ROS way (read-only parameters).
+    """Return the control path's QoS overriding options: set at start-up, the ROS way (read-only parameters).
 
     `-p qos_overrides./joint_states.publisher.reliability:=best_effort` (and `.depth`, `.history`)
     on the driver, `qos_overrides./joint_states.subscription.*` on the controller, likewise for

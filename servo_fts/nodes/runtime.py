@@ -51,6 +51,8 @@ PASS_THROUGH = ("use_sim_time",)  # rclpy's own parameters: not ours to refuse
 def passes_through(name: str) -> bool:
     """Return whether `name` is rclpy's parameter (use_sim_time, a read-only qos_overrides.* one), not ours."""
     return name in PASS_THROUGH or name.startswith("qos_overrides.")
+
+
 _MAX_ERROR = 300  # characters of an error message shown (a params file can make it huge)
 
 
