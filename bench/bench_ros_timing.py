@@ -154,14 +154,19 @@ ENDPOINTS = {"driver": ("/joint_states.publisher", "/voltage_command.subscriptio
              "controller": ("/joint_states.subscription", "/voltage_command.publisher")}
 
 
+READERS = {"driver": ("/voltage_command.subscription",), "controller": ("/joint_states.subscription",)}
+
+
 def qos_params(node: str, qos: str) -> dict[str, object]:
     if qos == "chosen":
         return {}
-    return {f"qos_overrides.{e}.{k}": v for e in ENDPOINTS[node] for k, v in BEST_EFFORT.items()}
+    endpoints = ENDPOINTS[node] if qos == "best_effort" else READERS[node]
+    return {f"qos_overrides.{e}.{k}": v for e in endpoints for k, v in BEST_EFFORT.items()}
 
 
 def phase_loop(duration: float, env: dict[str, str], log_dir: Path, qos: str = "chosen") -> dict[str, float]:
     from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
     from servo_fts.nodes.driver import DriverNode
@@ -201,7 +206,9 @@ def phase_loop(duration: float, env: dict[str, str], log_dir: Path, qos: str = "
         drv.ticks.clear()
         drv.latency.clear()
         speeds: list[float] = []
-        sub = drv.create_subscription(JointState, "joint_states", lambda m: speeds.append(m.velocity[0]), 10)
+        # Best effort: compatible with either QoS of the publisher (a reliable reader is not with a best-effort writer).
+        sub = drv.create_subscription(JointState, "joint_states", lambda m: speeds.append(m.velocity[0]),
+                                      QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
         spin_for([drv], duration)
         drv.destroy_subscription(sub)
         ticks, lat = list(drv.ticks), np.asarray(drv.latency)
@@ -217,7 +224,8 @@ def phase_loop(duration: float, env: dict[str, str], log_dir: Path, qos: str = "
     return out
 
 
-QOS_LABEL = {"chosen": "reliable, keep last 10 (chosen)", "best_effort": "best effort, keep last 1"}
+QOS_LABEL = {"chosen": "reliable, keep last 10 (chosen)", "best_effort": "best effort, keep last 1",
+             "readers_best_effort": "reliable writers, best-effort keep-last-1 readers"}
 
 
 def loop_rows(qos: str, loop: dict[str, float]) -> list[str]:
@@ -255,6 +263,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0, help="seconds per phase (default 60)")
     ap.add_argument("--out", type=Path, help="also write the Markdown table here")
+    ap.add_argument("--rt-priority", type=int, default=0,
+                    help="run this process (bare timer, ping side, driver) at SCHED_FIFO N, as the driver executable "
+                         "runs (its rt_priority 40); the controller executable always runs at its own (default 0: off)")
     ap.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.echo:
@@ -270,12 +281,17 @@ def main() -> None:
     import rclpy
 
     rclpy.init()
+    scheduler = "SCHED_OTHER"
+    if args.rt_priority:
+        from servo_fts.nodes.rt import set_realtime
+
+        scheduler = set_realtime(args.rt_priority)  # after init: the DDS threads exist and are raised too
     log_dir = ROOT / "log"
     log_dir.mkdir(exist_ok=True)
     try:
         timer = phase_timer(args.duration)
         ping = phase_pingpong(args.duration, env)
-        loops = {q: phase_loop(args.duration, env, log_dir, q) for q in ("chosen", "best_effort")}
+        loops = {q: phase_loop(args.duration, env, log_dir, q) for q in QOS_LABEL}
     finally:
         rclpy.try_shutdown()
         lease.release()
@@ -283,7 +299,8 @@ def main() -> None:
     lines = [
         f"Machine: {platform.node()} {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
         f"RMW {os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp (default)')}, "
-        f"{args.duration:g} s per phase, 1 kHz, loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST).",
+        f"{args.duration:g} s per phase, 1 kHz, loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST); "
+        f"bench process (bare timer, driver) on {scheduler}.",
         "",
         "| measurement | median | p99 | max | late share | notes |",
         "|---|---|---|---|---|---|",
