@@ -155,3 +155,21 @@ def test_bad_plant_parameters_are_refused_by_name():
         FaultState(eta=1.5)
     with pytest.raises(ValueError, match="dt"):
         PMSPlant(dt=0.0)
+
+
+@pytest.mark.parametrize("faults", [FaultState(), FaultState(eta=0.5), FaultState(eta=1.0),
+                                    FaultState(eta=0.7, component_model="literal")])
+def test_the_closed_form_zoh_is_the_matrix_exponential(faults):
+    """The real-time plant steps every measured interval with the closed-form 2x2 ZOH (issue 13):
+    it must be the exact discretization expm gives, over the whole range a loop can produce.
+    """
+    from servo_fts.core.plant import discretize, plant_coefficients
+
+    p = PMSParams()
+    for dt in (1e-6, 1e-5, 9.99e-4, 1e-3, 1.5e-3, 0.05, 0.3, 1.0):
+        (ad, bd), (Ad, Bd) = plant_coefficients(p, faults, dt), discretize(p, faults, dt)
+        np.testing.assert_allclose(np.reshape(ad, (2, 2)), Ad, rtol=1e-9, atol=1e-13, err_msg=str(dt))
+        np.testing.assert_allclose(np.reshape(bd, (2, 2)), Bd, rtol=1e-9, atol=1e-13 * np.abs(Bd).max(),
+                                   err_msg=str(dt))
+    ad, bd = plant_coefficients(p, faults, 3600.0)  # an hour-long stall: settled, finite, no overflow
+    assert all(np.isfinite(ad)) and all(np.isfinite(bd)) and max(map(abs, ad)) < 1e-6

@@ -33,6 +33,7 @@ J_t and d_k are not printed in the thesis (erratum 3); the defaults below come f
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -134,6 +135,78 @@ def _physical_ab(p: PMSParams, faults: FaultState) -> tuple[np.ndarray, np.ndarr
     return A, B
 
 
+def zoh_2x2(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+    """Exact ZOH (Ad, Bd), flattened row-major, of a 2-state system in closed form; None where ill-posed.
+
+    e^{At} = e^{mu t} [c(t) I + s(t) (A - mu I)] with mu = tr(A)/2, d = mu^2 - det(A) and
+    c = cosh(sqrt(d) t), s = sinh(sqrt(d) t)/sqrt(d) (cos, sin for d < 0; 1, t for d = 0): the
+    Cayley-Hamilton form, evaluated through exp/expm1 so that neither overflow nor the
+    cancellation of two close eigenvalues costs digits. Bd = Gamma B with Gamma the integral of
+    e^{At}, per mode for real eigenvalues, A^-1 (e^{At} - I) for complex ones. About 3 us in
+    plain floats against ~20 us for scipy's expm of the augmented matrix: the real-time driver
+    steps the plant over every measured interval, and those are all different (issue 13).
+    None (the caller uses expm) when A is singular relative to the step, where A^-1 would lose
+    the digits.
+    """
+    (a, b), (c, d) = A.tolist()
+    mu = 0.5 * (a + d)
+    det = a * d - b * c
+    scale = max(abs(a), abs(b), abs(c), abs(d))
+    if not (abs(det) > 1e-9 * scale * scale and math.isfinite(det)):
+        return None
+    disc = 0.25 * (a - d) ** 2 + b * c  # = mu^2 - det, without its cancellation
+    if disc > 0.0:
+        r = math.sqrt(disc)
+        e1 = math.exp((mu + r) * dt)  # the slower mode: bounded for a stable A, however long dt
+        f1 = e1 * -math.expm1(-2.0 * r * dt) / (2.0 * r)  # e^{mu t} sinh(r t) / r
+        f0 = e1 - r * f1  # e^{mu t} cosh(r t)
+    elif disc < 0.0:
+        w = math.sqrt(-disc)
+        em = math.exp(mu * dt)
+        f0, f1 = em * math.cos(w * dt), em * math.sin(w * dt) / w
+    else:
+        em = math.exp(mu * dt)
+        f0, f1 = em, dt * em
+    p00, p01 = f0 + f1 * (a - mu), f1 * b
+    p10, p11 = f1 * c, f0 + f1 * (d - mu)
+    if disc > 0.0:
+        # Gamma = int_0^t e^{A tau} d tau = h0 I + h1 (A - mu I), from int e^{lambda tau} = expm1(lambda t)/lambda
+        # of the two real modes: no A^-1, so short steps keep their digits (the motor's case).
+        def h(lam: float) -> float:
+            return math.expm1(lam * dt) / lam if lam != 0.0 else dt
+
+        hs, hf = h(mu + r), h(mu - r)
+        h0, h1 = 0.5 * (hs + hf), (hs - hf) / (2.0 * r)
+        g00, g01 = h0 + h1 * (a - mu), h1 * b
+        g10, g11 = h1 * c, h0 + h1 * (d - mu)
+    else:
+        # Gamma = A^-1 (Phi - I)
+        q00, q01, q10, q11 = p00 - 1.0, p01, p10, p11 - 1.0
+        g00, g01 = (d * q00 - b * q10) / det, (d * q01 - b * q11) / det
+        g10, g11 = (a * q10 - c * q00) / det, (a * q11 - c * q01) / det
+    (B00, B01), (B10, B11) = B.tolist()
+    bd = (g00 * B00 + g01 * B10, g00 * B01 + g01 * B11, g10 * B00 + g11 * B10, g10 * B01 + g11 * B11)
+    ad = (p00, p01, p10, p11)
+    if not all(math.isfinite(v) for v in (*ad, *bd)):
+        return None
+    return ad, bd
+
+
+@functools.lru_cache(maxsize=256)
+def _continuous(p: PMSParams, eta: float, component_model: str) -> tuple[np.ndarray, np.ndarray]:
+    return _physical_ab(p, FaultState(eta=eta, component_model=component_model))
+
+
+def plant_coefficients(p: PMSParams, faults: FaultState, dt: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(Ad, Bd) flattened for a step of dt seconds: the closed form, or expm where it is ill-posed."""
+    A, B = _continuous(p, faults.eta, faults.component_model)
+    closed = zoh_2x2(A, B, dt)
+    if closed is not None:
+        return closed
+    Ad, Bd = discretize(p, faults, dt)
+    return tuple(Ad.ravel().tolist()), tuple(Bd.ravel().tolist())
+
+
 def discretize(p: PMSParams, faults: FaultState, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretization (Ad, Bd) of the plant over dt seconds."""
     A, B = _physical_ab(p, faults)
@@ -202,8 +275,7 @@ class PMSPlant:
         if coeffs is None:
             if len(self._cache) > 1024:  # an eta ramp makes a new key every sample
                 self._cache.clear()
-            Ad, Bd = discretize(self.params, value, self.dt)
-            coeffs = (tuple(Ad.ravel().tolist()), tuple(Bd.ravel().tolist()))
+            coeffs = plant_coefficients(self.params, value, self.dt)
             self._cache[key] = coeffs
         return coeffs
 
@@ -248,10 +320,9 @@ class PMSPlant:
         key = (faults.eta, faults.component_model, us)
         coeffs = self._cache.get(key)
         if coeffs is None:
-            if len(self._cache) > 1024:  # late ticks of every length
+            if len(self._cache) > 1024:  # late ticks of every length (each miss is a closed form: ~3 us)
                 self._cache.clear()
-            Ad, Bd = discretize(self.params, faults, us * 1e-6)
-            coeffs = (tuple(Ad.ravel().tolist()), tuple(Bd.ravel().tolist()))
+            coeffs = plant_coefficients(self.params, faults, us * 1e-6)
             self._cache[key] = coeffs
         return coeffs
 
