@@ -295,6 +295,13 @@ def run_experiment(spec: ExperimentSpec, out: str | Path, *, launch: bool = Fals
             if not wait_until(lambda: rec.js_count > 1, READY_TIMEOUT, check=launcher.check):
                 raise BagError(f"no joint_states within {READY_TIMEOUT} s of starting the driver")
             if not spec.lockstep:
+                # The controller must be stepping (its outputs reaching the recorder) before t0, or
+                # the window starts with samples nobody answered: a slow start was measured to
+                # leave the first 110 ms of a 3 s window without controller_signals.
+                flowing = [t for t in ("/controller_signals", "/voltage_command") if t in topic_list]
+                if not wait_until(lambda: all(rec.received(t) > 10 for t in flowing), READY_TIMEOUT,
+                                  check=launcher.check):
+                    raise BagError(f"no {' or '.join(flowing)} from the launched controller after {READY_TIMEOUT} s")
                 setpoint_pub.publish(Float64(data=float(sc.reference.value_at(0.0))))
                 t0_ns = rec.last_stamp_ns
             events["t0_ns"] = t0_ns

@@ -199,6 +199,14 @@ class ControllerNode(ManagedNode):
             read_only=True))
         v["diagnostics_period_s"] = declare(self, "diagnostics_period_s", 0.5, descriptor(
             "period of /diagnostics [s]", P.PARAMETER_DOUBLE, 0.05, 60.0, read_only=True))
+        # eta_hat is a slow estimate; every sample of it is in controller_signals (with its stamp).
+        # At 1 kHz its own topic cost one publish per period, ~8 % of a core (issue 13).
+        self.eta_every = declare(self, "eta_hat_decimation", 20, descriptor(
+            "publish eta_hat every N-th control step (1-1000; 20 = 50 Hz at 1 kHz; every step is in "
+            "controller_signals.eta_hat) [steps]", P.PARAMETER_INTEGER, read_only=True))
+        if isinstance(self.eta_every, bool) or not isinstance(self.eta_every, int) or not 1 <= self.eta_every <= 1000:
+            raise ValueError(f"eta_hat_decimation: must be an integer in [1, 1000], got {self.eta_every!r}")
+        self._eta_countdown = 1  # the first step publishes
         diff = declare_dataclass(self, DifferentiatorParams, "differentiator.", DifferentiatorParams(),
                                  extra_doc={"kind": "one of filtered, levant"})
         v.update({"differentiator." + k: x for k, x in diff.items()})
@@ -480,8 +488,11 @@ class ControllerNode(ManagedNode):
                      and not self.ambiguous and out.valid and t - self._settled_at >= ETA_SETTLE_S)
         self._last_eta = out.eta_hat
         self._publish_u(u)
-        self._eta_msg.data = float(out.eta_hat)
-        self.pub_eta.publish(self._eta_msg)
+        self._eta_countdown -= 1
+        if self._eta_countdown <= 0:
+            self._eta_countdown = self.eta_every
+            self._eta_msg.data = float(out.eta_hat)
+            self.pub_eta.publish(self._eta_msg)
         law = self.sc.ctrl.name
         s_pub = driven_variable(law, out.s, out.s_dot)
         s_dot_pub = out.s_dot if s_pub is out.s else self._rate_of(s_pub, dt)
