@@ -540,3 +540,46 @@ def _run_mains(argv: list[str], out: Path, mains: tuple, analyze_main: object) -
                 rc = exc.code
         assert rc in (0, 1, 2), (argv, rc, err.getvalue())
         assert "Traceback" not in err.getvalue()
+
+
+def test_a_damaged_first_chunk_does_not_take_the_topic_definitions_along(tmp_path: Path) -> None:
+    """The first data chunk also holds the schema and channel records (mcap writes them into the
+    open chunk). Damaged there, and cut before the summary (a killed recorder), reindex must
+    still keep every message of every later intact chunk: the writer put a copy of each
+    definition outside the chunks. (fault injection found 151 messages of intact chunks lost.)
+    """
+    from mcap.reader import make_reader
+
+    src = write_bag(tmp_path / "src", n=3000, chunk_size=32 * 1024)
+    data = (src / "src_0.mcap").read_bytes()
+    spans = _chunk_spans(data)
+    first, end = spans[0]
+    cut = spans[-3][1]  # truncated after a complete chunk: no summary, no metadata.yaml
+    bad = tmp_path / "bad"
+    shutil.copytree(src, bad)
+    (bad / "src_0.mcap").write_bytes(_flip(data, (first + end) // 2)[:cut])
+    (bad / "metadata.yaml").unlink()
+    with (src / "src_0.mcap").open("rb") as fh:  # what the intact chunks 1.. before the cut hold
+        reader = make_reader(fh)
+        want = sum(1 for _, _, m in reader.iter_messages() if m.log_time <= max(
+            c.message_end_time for c in reader.get_summary().chunk_indexes[1:-2]) and m.log_time >= min(
+            c.message_start_time for c in reader.get_summary().chunk_indexes[1:-2]))
+    proc = run_tool("servo_fts.bagfile.reindex", str(bad), "--no-backup")
+    assert proc.returncode == 0, proc.stderr
+    assert "dropped a damaged chunk" in proc.stdout, proc.stdout
+    with BagReader(bad) as r:
+        assert set(r.topics) == {"/joint_states", "/voltage_command", "/controller_signals", "/fault_detected"}
+        assert r.message_count >= want, (r.message_count, want)
+    assert _check_prefix_values(bad) > 0
+    assert_same_as_rosbags(bad)
+
+
+def test_the_writer_reaches_the_mcap_record_builder_it_writes_definitions_through():
+    """BagWriter writes the outside-chunk definitions through mcap's Writer's record builder (not
+    public API): an mcap that renames it must fail here, not lose the copies silently."""
+    import io
+
+    import mcap.writer
+
+    w = mcap.writer.Writer(io.BytesIO())
+    assert hasattr(w, "_Writer__record_builder")

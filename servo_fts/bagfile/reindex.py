@@ -133,13 +133,21 @@ class _Salvage:
     bad_chunks: list[str] = field(default_factory=list)
     good_end: int = 8
 
-    def take(self, rec: Any) -> None:
+    def take(self, rec: Any, checked: bool = False) -> None:
+        """Keep one record; `checked`: it came out of a chunk whose CRC held, so its definition wins
+        over the unchecked copy the writer also puts outside the chunks."""
         from mcap.records import Channel, Message, Metadata, Schema
 
         if isinstance(rec, Schema):
-            self.schemas.setdefault(rec.id, rec)
+            if checked:
+                self.schemas[rec.id] = rec
+            else:
+                self.schemas.setdefault(rec.id, rec)
         elif isinstance(rec, Channel):
-            self.channels.setdefault(rec.id, rec)
+            if checked:
+                self.channels[rec.id] = rec
+            else:
+                self.channels.setdefault(rec.id, rec)
         elif isinstance(rec, Message):
             self.messages.append(rec)
         elif isinstance(rec, Metadata):
@@ -164,7 +172,7 @@ def _salvage(data: bytes) -> _Salvage:
                     out.bad_chunks.append(f"byte {start}: {exc.__class__.__name__}: {exc}"[:200])
                 else:
                     for r in inner:
-                        out.take(r)
+                        out.take(r, checked=True)
                     out.chunks += 1
             elif isinstance(rec, DataEnd):
                 out.good_end = len(data)

@@ -227,27 +227,33 @@ class BagWriter:
         """Register a topic (once); returns its channel id. `definition` overrides the schema text."""
         if name in self._topics:
             return self._topics[name][0]
+        from mcap.records import Channel, Schema
+
+        # mcap puts the schema and channel records into the open chunk, which is written with the
+        # next messages: a damaged chunk would take the topic's definition along, and every later
+        # message of the topic would be lost to reindex. So each definition is also written once
+        # outside any chunk, in the data section (MCAP allows identical repeats), before any chunk
+        # that holds messages of it; reindex prefers the CRC-checked in-chunk copy where it survives.
+        top_level = self._writer._Writer__record_builder  # mcap 1.x; test_bag_format pins it
         schema_id = self._schemas.get(typename)
         if schema_id is None:
-            schema_id = self._writer.register_schema(
-                name=typename, encoding="ros2msg",
-                data=definition if definition is not None else full_definition(typename).encode(),
-            )
+            data = definition if definition is not None else full_definition(typename).encode()
+            schema_id = self._writer.register_schema(name=typename, encoding="ros2msg", data=data)
+            Schema(id=schema_id, name=typename, encoding="ros2msg", data=data).write(top_level)
             self._schemas[typename] = schema_id
         qos = list(offered_qos_profiles or [])
         thash = type_hash(typename) if type_description_hash is None else type_description_hash
         info = TopicInfo(name, typename, qos, thash)
-        channel_id = self._writer.register_channel(
-            topic=name, message_encoding="cdr", schema_id=schema_id,
-            metadata={
-                "offered_qos_profiles": yaml.safe_dump(qos, sort_keys=False).strip() if qos else "",
-                "topic_type_hash": info.type_description_hash,
-            },
-        )
+        metadata = {
+            "offered_qos_profiles": yaml.safe_dump(qos, sort_keys=False).strip() if qos else "",
+            "topic_type_hash": info.type_description_hash,
+        }
+        channel_id = self._writer.register_channel(topic=name, message_encoding="cdr", schema_id=schema_id,
+                                                   metadata=metadata)
+        Channel(id=channel_id, topic=name, message_encoding="cdr", schema_id=schema_id,
+                metadata=metadata).write(top_level)
         self._topics[name] = (channel_id, info)
         self._by_channel[channel_id] = info
-        # mcap puts the schema and channel records into the open chunk; finishing it here keeps them
-        # in a small chunk of their own, so a damaged data chunk never takes a topic's definition along.
         self._writer.flush()
         self._last_flush = time.monotonic()
         self._pending = 0
