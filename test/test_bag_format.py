@@ -575,8 +575,10 @@ def test_a_damaged_first_chunk_does_not_take_the_topic_definitions_along(tmp_pat
 
 
 def test_the_writer_reaches_the_mcap_record_builder_it_writes_definitions_through():
-    """BagWriter writes the outside-chunk definitions through mcap's Writer's record builder (not
-    public API): an mcap that renames it must fail here, not lose the copies silently."""
+    """The writer puts the outside-chunk definitions through mcap's Writer's record builder.
+
+    Not public API: an mcap that renames it must fail here, not lose the copies silently.
+    """
     import io
 
     import mcap.writer

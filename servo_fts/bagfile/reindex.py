@@ -134,8 +134,10 @@ class _Salvage:
     good_end: int = 8
 
     def take(self, rec: Any, checked: bool = False) -> None:
-        """Keep one record; `checked`: it came out of a chunk whose CRC held, so its definition wins
-        over the unchecked copy the writer also puts outside the chunks."""
+        """Keep one record; `checked`: it came out of a chunk whose CRC held.
+
+        A checked definition wins over the unchecked copy the writer also puts outside the chunks.
+        """
         from mcap.records import Channel, Message, Metadata, Schema
 
         if isinstance(rec, Schema):
