@@ -367,6 +367,14 @@ def test_user_values_are_never_replaced_by_defaults(tmp_path):
     f.write_text("gains: 0\n")
     rc, _, err = run_main(simulate_cli.run, ["--scenario", str(f), "--out", str(tmp_path / "e")])
     assert_one_line_error(rc, err, "gains")
+    # `--topics` with no name is not "every topic" (the option left out is)
+    from servo_fts.experiments import cli as experiment_cli
+    from servo_fts.rostools import record as record_cli
+
+    for main in (record_cli.main, experiment_cli.main):
+        rc, _, err = run_main(main, ["--topics", "-o", str(tmp_path / "t")])
+        assert_one_line_error(rc, err, "--topics")
+        assert not (tmp_path / "t").exists()
 
 
 def test_bad_output_paths_are_refused_before_the_run(tmp_path):

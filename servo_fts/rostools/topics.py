@@ -58,8 +58,14 @@ def resolve(name: str) -> str:
 
 
 def select(names: list[str] | None) -> list[str]:
-    if not names:
+    """The topics named (`joint_states`, `/eta_hat`, comma lists); None (the option left out): all.
+
+    An empty list is the option given with no name (`record --topics`): refused, never "all".
+    """
+    if names is None:
         return list(DEFAULT_TOPICS)
+    if not names:
+        raise BagError("--topics: give at least one topic name (or leave the option out for all)")
     out: list[str] = []
     for item in names:
         for n in item.split(","):
