@@ -1050,8 +1050,7 @@ def write_doc(path: Path, results: list[Result], started: str, load: tuple[float
         "verdicts below are the script's, unedited; a failed case is a defect still open, not a test to relax.",
         "",
         f"- run: {started} UTC, {wall / 60:.1f} min, `python bench/fault_injection.py {' '.join(argv)}`",
-        f"- tree: commit {commit.stdout.strip()}{' with uncommitted changes of other sessions' if dirty.stdout else ''}"
-        " (several sessions were editing the nodes and bag tools while this ran)",
+        f"- tree: commit {commit.stdout.strip()}{' with uncommitted changes' if dirty.stdout else ''}",
         f"- machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} {platform.release()}; "
         f"load average at start {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (shared with other agents)",
         f"- ROS_DOMAIN_ID {DOMAIN}, localhost discovery; set point {SETPOINT:g} rpm; band {BAND:g} rpm",
