@@ -221,33 +221,21 @@ class RosClient:
         """Return the answer of service `name`; TimeoutError after `timeout` s.
 
         One client per service for the client's lifetime (a new client is a new DDS endpoint the
-        server must discover before it can answer). Fast DDS drops the answer to a client whose
-        reader the server has not matched within 100 ms (ros2/rmw_fastrtps#390, #467), which on a
-        loaded machine happens: without an answer in `resend_s` the request is sent again, for
-        requests that are idempotent (resend_s=None: not). `done()` true meanwhile -- e.g. the
-        lifecycle state reached -- ends the wait with None: the lost answer's work was done.
+        server must discover before it can answer); lost answers are handled by
+        `servo_fts.rostools.rosutil.call_with_resend` (resend_s=None: the request is not idempotent).
         """
+        from servo_fts.rostools.rosutil import call_with_resend
+
         if name not in self._clients:
             self._clients[name] = self.node.create_client(srv_type, name)
         cli = self._clients[name]
         self.wait_for(cli.service_is_ready, timeout, f"service {name}")
-        end = time.monotonic() + timeout
-        futures = [cli.call_async(request)]
-        sent = time.monotonic()
-        while True:
+
+        def wait() -> None:
             self.raise_error()
-            for f in futures:
-                if f.done():
-                    return f.result()
-            now = time.monotonic()
-            if now > end:
-                raise TimeoutError(f"no answer of {name} after {timeout} s ({len(futures)} requests)")
-            if resend_s is not None and now - sent > resend_s:
-                if done is not None and done():
-                    return None
-                futures.append(cli.call_async(request))
-                sent = now
             time.sleep(0.01)
+
+        return call_with_resend(cli, request, wait, timeout, resend_s, done, what=name)
 
     def lifecycle_state(self, node: str, timeout: float = 20.0) -> str:
         from lifecycle_msgs.srv import GetState

@@ -208,3 +208,35 @@ def test_param_set_setpoint_applies_even_when_equal_to_the_old_parameter_value(l
     res = loop.client.set_parameters(CTRL, {"setpoint_rpm": p0})[0]
     assert res.successful, res.reason
     loop.client.wait_for(lambda: setpoint_now() == p0, 10, f"set point {p0} from `param set`")
+
+
+def test_a_lost_service_answer_is_asked_again_or_looked_for():
+    """Send an idempotent request again after resend_s; stop one that is not on `done()`.
+
+    An answer that never comes is a TimeoutError.
+    """
+    from rclpy.task import Future
+
+    from servo_fts.rostools.rosutil import call_with_resend
+
+    class Lossy:
+        """Drops the first `lost` answers, as Fast DDS does before the response reader is matched."""
+
+        def __init__(self, lost: int):
+            self.lost, self.sent = lost, 0
+
+        def call_async(self, request):
+            self.sent += 1
+            f = Future()
+            if self.sent > self.lost:
+                f.set_result(("answer", request))
+            return f
+
+    c = Lossy(lost=1)
+    assert call_with_resend(c, "get", lambda: None, timeout=5.0, resend_s=0.05) == ("answer", "get")
+    assert c.sent == 2
+    c = Lossy(lost=10**9)
+    assert call_with_resend(c, "change", lambda: None, timeout=5.0, resend_s=0.05, done=lambda: True) is None
+    assert c.sent == 1  # its effect was there: not sent twice
+    with pytest.raises(TimeoutError, match="no answer"):
+        call_with_resend(Lossy(lost=10**9), "x", lambda: None, timeout=0.2, resend_s=None)

@@ -67,43 +67,34 @@ CONFIGURE, ACTIVATE, DEACTIVATE = 1, 3, 4  # lifecycle_msgs/msg/Transition ids
 
 
 GOAL_STATE = {CONFIGURE: "inactive", ACTIVATE: "active", DEACTIVATE: "inactive"}
-RESEND_S = 2.0  # s without an answer before a lost one is looked for in the node's state
 
 
 def _change_state(node: Any, ex: Any, remote: str, transition: int, check: Any) -> None:
     """One lifecycle transition of `remote` (as `ros2 lifecycle set`); BagError if refused.
 
-    Fast DDS drops the answer to a client whose response reader the server has not matched
-    within 100 ms (ros2/rmw_fastrtps#390, #467) -- a loaded machine's discovery is slower. A
-    transition is not idempotent, so without an answer after RESEND_S the node's state is read
-    (get_state, idempotent, asked again likewise): reached is done, else the request goes again.
+    A lost answer (see rosutil.call_with_resend) is looked for in the node's state (get_state,
+    idempotent) before the transition, which is not, is requested again.
     """
     from lifecycle_msgs.srv import ChangeState, GetState
 
+    from servo_fts.rostools.rosutil import call_with_resend
+
     end = time.monotonic() + READY_TIMEOUT
 
-    def answer(client: Any, request: Any, what: str, idempotent_done: Any = None) -> Any:
+    def wait() -> None:
+        check()
+        ex.spin_once(timeout_sec=0.05)
+
+    def answer(client: Any, request: Any, what: str, done: Any = None) -> Any:
         while not client.service_is_ready():
             if time.monotonic() > end:
                 raise BagError(f"{remote}/{what} is not available after {READY_TIMEOUT} s")
-            check()
-            ex.spin_once(timeout_sec=0.05)
-        futures = [client.call_async(request)]
-        sent = time.monotonic()
-        while True:
-            for f in futures:
-                if f.done():
-                    return f.result()
-            now = time.monotonic()
-            if now > end:
-                raise BagError(f"{remote}: {what} got no answer in {READY_TIMEOUT} s")
-            if now - sent > RESEND_S:
-                if idempotent_done is not None and idempotent_done():
-                    return None
-                futures.append(client.call_async(request))
-                sent = now
-            check()
-            ex.spin_once(timeout_sec=0.05)
+            wait()
+        try:
+            return call_with_resend(client, request, wait, max(0.0, end - time.monotonic()), done=done,
+                                    what=f"{remote}: {what}")
+        except TimeoutError as exc:
+            raise BagError(str(exc)) from None
 
     client = node.create_client(ChangeState, f"{remote}/change_state")
     state_client = node.create_client(GetState, f"{remote}/get_state")

@@ -24,7 +24,7 @@ from __future__ import annotations
 import signal
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from servo_fts.bagfile.errors import BagError
@@ -77,6 +77,38 @@ def stop_event_on_signals() -> threading.Event:
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
     return stop
+
+
+RESEND_S = 2.0  # s without an answer before a request is sent again (or its effect looked for)
+
+
+def call_with_resend(client: Any, request: Any, wait: Callable[[], None], timeout: float,
+                     resend_s: float | None = RESEND_S, done: Callable[[], bool] | None = None,
+                     what: str = "service call") -> Any:
+    """Return the answer of one service call; TimeoutError after `timeout` s.
+
+    Fast DDS drops the answer to a client whose response reader the server has not matched within
+    100 ms (ros2/rmw_fastrtps#390, #467), which happens on a loaded machine. So without an answer
+    in `resend_s` the request is sent again -- for idempotent requests; resend_s=None: never. For
+    one that is not (a lifecycle transition) `done()` is asked first: true ends the wait with None,
+    the lost answer's work was done. `wait()` runs between polls (spin an executor, or sleep).
+    """
+    end = time.monotonic() + timeout
+    futures = [client.call_async(request)]
+    sent = time.monotonic()
+    while True:
+        for f in futures:
+            if f.done():
+                return f.result()
+        now = time.monotonic()
+        if now > end:
+            raise TimeoutError(f"{what}: no answer in {timeout:g} s ({len(futures)} requests)")
+        if resend_s is not None and now - sent > resend_s:
+            if done is not None and done():
+                return None
+            futures.append(client.call_async(request))
+            sent = now
+        wait()
 
 
 class ParamClient:

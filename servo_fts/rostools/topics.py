@@ -58,7 +58,7 @@ def resolve(name: str) -> str:
 
 
 def select(names: list[str] | None) -> list[str]:
-    """The topics named (`joint_states`, `/eta_hat`, comma lists); None (the option left out): all.
+    """Return the topics named (`joint_states`, `/eta_hat`, comma lists); None (the option left out): all.
 
     An empty list is the option given with no name (`record --topics`): refused, never "all".
     """
