@@ -31,7 +31,7 @@ from sensor_msgs.msg import JointState
 
 from servo_fts.core.plant import RPM_PER_RAD_S
 from servo_fts.core.supervisor import Mode
-from servo_fts.nodes.msgs import ERROR, JOINT_NAME, stamp
+from servo_fts.nodes.msgs import ERROR, JOINT_NAME, SIGNAL_QOS, stamp
 
 
 @pytest.fixture
@@ -263,6 +263,9 @@ def test_the_control_path_qos_is_overridden_the_ros_way_and_a_misspelt_override_
     node = DriverNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in be.items()])
     assert node.pub_js.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
     assert node.pub_js.qos_profile.depth == 1
+    # ... and only there: the shared profiles and the node's other endpoints keep theirs
+    assert SIGNAL_QOS.reliability == ReliabilityPolicy.RELIABLE and SIGNAL_QOS.depth == 1000
+    assert node.pub_u.qos_profile.reliability == ReliabilityPolicy.RELIABLE
     assert undeclared_overrides(node) == []
     res = node.set_parameters([Parameter("qos_overrides./joint_states.publisher.depth", value=5)])[0]
     assert not res.successful and "read-only" in res.reason  # a start-up choice, as everywhere in ROS

@@ -258,7 +258,7 @@ class ControllerNode(ManagedNode):
         self._samples_seen = 0  # pms_motor samples received (the source check's rate)
         self._src_t, self._src_samples, self._src_back = time.monotonic(), 0, 0
 
-        self.pub_u = self.create_publisher(JointState, "voltage_command", msgs.CONTROL_QOS,
+        self.pub_u = self.create_publisher(JointState, "voltage_command", msgs.overridable(msgs.CONTROL_QOS),
                                            qos_overriding_options=msgs.control_overrides())
         qos = msgs.signal_qos(self._sim_time())  # sim time: a lock-step driver
         self.pub_eta = self.create_publisher(Float64, "eta_hat", qos)
@@ -267,8 +267,8 @@ class ControllerNode(ManagedNode):
         self._eta_msg = Float64()
         self._sig_msg = msgs.new_signals_msg()
         self.pub_diag = self.create_publisher(msgs.DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(JointState, "joint_states", self._on_joint_states, msgs.CONTROL_QOS,
-                                 qos_overriding_options=msgs.control_overrides())
+        self.create_subscription(JointState, "joint_states", self._on_joint_states,
+                                 msgs.overridable(msgs.CONTROL_QOS), qos_overriding_options=msgs.control_overrides())
         self.create_subscription(Float64, "setpoint_rpm", self._on_setpoint, 10)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.01, self._watchdog, clock=steady)

@@ -255,14 +255,15 @@ class DriverNode(ManagedNode):
         self._js.effort = [0.0]
         self._u_msg = Float64()
         self._clock_msg = Clock()
-        self.pub_js = self.create_publisher(JointState, "joint_states", msgs.signal_qos(self.lockstep),
+        js_qos = msgs.overridable(msgs.signal_qos(self.lockstep))
+        self.pub_js = self.create_publisher(JointState, "joint_states", js_qos,
                                             qos_overriding_options=msgs.control_overrides())
         self.pub_u = self.create_publisher(Float64, "applied_voltage", msgs.signal_qos(self.lockstep))
         self.pub_faults = self.create_publisher(msgs.DiagnosticArray, "fault_events", msgs.EVENT_QOS)
         self.pub_diag = self.create_publisher(msgs.DiagnosticArray, "/diagnostics", 10)
         self.pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lockstep else None
-        self.create_subscription(JointState, "voltage_command", self._on_command, msgs.CONTROL_QOS,
-                                 qos_overriding_options=msgs.control_overrides())
+        self.create_subscription(JointState, "voltage_command", self._on_command,
+                                 msgs.overridable(msgs.CONTROL_QOS), qos_overriding_options=msgs.control_overrides())
         self.create_service(Trigger, "~/estop", self._on_estop)
         # The driver is the time source: its timers run on the steady clock, never on /clock (with
         # use_sim_time a lock-step driver would otherwise wait for itself).

@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterable, Sequence
 
 from builtin_interfaces.msg import Time
@@ -55,6 +56,17 @@ def control_overrides() -> QoSOverridingOptions:
     voltage_command: how bench/bench_ros_timing.py measures the choice against the alternative.
     """
     return QoSOverridingOptions.with_default_policies()
+
+
+def overridable(qos: QoSProfile) -> QoSProfile:
+    """Return a copy of `qos` to create an endpoint with `control_overrides()` from.
+
+    rclpy applies qos_overrides.* to the profile object it is given, in place: handed a shared
+    constant, one override leaked to every later endpoint of the process made from it (measured:
+    a best-effort joint_states override of one node turned the test process's SIGNAL_QOS into
+    best effort, and its readers stopped matching).
+    """
+    return copy.copy(qos)
 
 
 def signal_qos(lockstep: bool) -> QoSProfile:
