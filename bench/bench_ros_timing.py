@@ -14,19 +14,24 @@
 
 """Timing of the ROS loop at 1 kHz, beside two baselines measured in the same run.
 
-    python bench/bench_ros_timing.py --duration 60      # seconds per phase (3 phases)
+    python bench/bench_ros_timing.py --duration 60              # seconds per phase
+    python bench/bench_ros_timing.py --duration 30 --rounds 3   # medians over 3 interleaved rounds
 
 Phases (each `--duration` s, one after the other, same machine, same DDS settings):
 1. bare rclpy timer: one node, a 1 kHz timer that only records its wake-up time;
 2. bare ping-pong: this process publishes a Float64 at 1 kHz, a second process echoes it back;
    round-trip time = receive - send (CLOCK_MONOTONIC in one process);
 3. the loop: the real `controller` executable (separate process, real-time mode, adftsmc2 at
-   1000 rpm) against the driver node, run here with its timer and command callback
-   instrumented (the same managed DriverNode class the `driver` executable runs), twice: with
-   the chosen control-path QoS (reliable, keep last 10) and with the alternative (best effort,
-   keep last 1, set through the nodes' qos_overrides.* parameters).
+   1000 rpm) against the driver node, run here with its tick and command check
+   instrumented (the same managed DriverNode class the `driver` executable runs), three times:
+   with the chosen control-path QoS (reliable writers, best-effort keep-last-1 readers in real
+   time) and with two alternatives set through the nodes' qos_overrides.* parameters (reliable
+   everywhere, readers keep last 10; best effort everywhere, keep last 1).
+   With `--rounds N` phases 1 and 3 are repeated N times, interleaved, and every figure is the
+   median over the rounds.
    Period jitter = tick interval - 1 ms; sensor-to-command latency = arrival of a
-   voltage_command - publication of the joint_states it answers (the round trip through the
+   voltage_command (DDS's reception time; the real-time driver takes its commands at the tick)
+   - publication of the joint_states it answers (system clock; the round trip through the
    controller, to compare with the ping-pong RTT).
 A period is "late" when its interval exceeds 1.5 x the nominal period (half a period missed).
 Finally the core's SpeedController.step compute time (median, no ROS).
@@ -147,21 +152,24 @@ def phase_pingpong(duration: float, env: dict[str, str]) -> dict[str, float]:
     return out
 
 
-# The alternative to the chosen control-path QoS (reliable, keep last 10: servo_fts.nodes.msgs.CONTROL_QOS
-# and SIGNAL_QOS): the sensor-data convention, best effort, keep last 1, on all four endpoints.
+# The chosen control-path QoS (servo_fts.nodes.msgs: reliable writers, best-effort keep-last-1
+# readers in real time) against two alternatives, set through the nodes' qos_overrides.*:
+# reliable everywhere (the readers reliable, keep last 10: what the nodes did before), and the
+# sensor-data convention everywhere (best effort, keep last 1 on all four endpoints).
 BEST_EFFORT = {"reliability": "best_effort", "history": "keep_last", "depth": 1}
+RELIABLE = {"reliability": "reliable", "history": "keep_last", "depth": 10}
 ENDPOINTS = {"driver": ("/joint_states.publisher", "/voltage_command.subscription"),
              "controller": ("/joint_states.subscription", "/voltage_command.publisher")}
-
-
 READERS = {"driver": ("/voltage_command.subscription",), "controller": ("/joint_states.subscription",)}
+VARIANTS = ("chosen", "reliable", "best_effort")
 
 
 def qos_params(node: str, qos: str) -> dict[str, object]:
     if qos == "chosen":
         return {}
-    endpoints = ENDPOINTS[node] if qos == "best_effort" else READERS[node]
-    return {f"qos_overrides.{e}.{k}": v for e in endpoints for k, v in BEST_EFFORT.items()}
+    if qos == "reliable":
+        return {f"qos_overrides.{e}.{k}": v for e in READERS[node] for k, v in RELIABLE.items()}
+    return {f"qos_overrides.{e}.{k}": v for e in ENDPOINTS[node] for k, v in BEST_EFFORT.items()}
 
 
 def phase_loop(duration: float, env: dict[str, str], log_dir: Path, qos: str = "chosen") -> dict[str, float]:
@@ -181,13 +189,14 @@ def phase_loop(duration: float, env: dict[str, str], log_dir: Path, qos: str = "
         def _tick(self):
             self.ticks.append(time.perf_counter())
             super()._tick()
-            self._t_pub = time.perf_counter()
+            self._t_pub = time.time_ns()  # system clock, as DDS's reception stamps
 
-        def _on_command(self, msg):
-            if self._t_pub is not None:
-                self.latency.append(time.perf_counter() - self._t_pub)
+        def _on_command(self, msg, received_ns=0):
+            # Taken at the tick: its latency is from DDS's reception time, not from the take.
+            if self._t_pub is not None and received_ns:
+                self.latency.append((received_ns - self._t_pub) * 1e-9)
                 self._t_pub = None  # one command per published sample
-            super()._on_command(msg)
+            super()._on_command(msg, received_ns)
 
     exe = ROOT / "install" / "servo_fts" / "lib" / "servo_fts" / "controller"
     log = open(log_dir / "bench_controller.log", "wb")
@@ -224,8 +233,9 @@ def phase_loop(duration: float, env: dict[str, str], log_dir: Path, qos: str = "
     return out
 
 
-QOS_LABEL = {"chosen": "reliable, keep last 10 (chosen)", "best_effort": "best effort, keep last 1",
-             "readers_best_effort": "reliable writers, best-effort keep-last-1 readers"}
+QOS_LABEL = {"chosen": "reliable writers, best-effort keep-last-1 readers (chosen)",
+             "reliable": "reliable everywhere, readers keep last 10",
+             "best_effort": "best effort everywhere, keep last 1"}
 
 
 def loop_rows(qos: str, loop: dict[str, float]) -> list[str]:
@@ -262,6 +272,7 @@ def compute_time() -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0, help="seconds per phase (default 60)")
+    ap.add_argument("--rounds", type=int, default=1, help="repeat bare timer + every variant N times (medians)")
     ap.add_argument("--out", type=Path, help="also write the Markdown table here")
     ap.add_argument("--rt-priority", type=int, default=0,
                     help="run this process (bare timer, ping side, driver) at SCHED_FIFO N, as the driver executable "
@@ -289,17 +300,27 @@ def main() -> None:
     log_dir = ROOT / "log"
     log_dir.mkdir(exist_ok=True)
     try:
-        timer = phase_timer(args.duration)
+        # Rounds: the bare timer, then each variant, again and again; each figure is the median
+        # over the rounds, so a minute of a busy neighbour does not decide a comparison.
+        rounds: list[tuple[dict[str, float], dict[str, dict[str, float]]]] = []
         ping = phase_pingpong(args.duration, env)
-        loops = {q: phase_loop(args.duration, env, log_dir, q) for q in QOS_LABEL}
+        for _ in range(args.rounds):
+            rounds.append((phase_timer(args.duration),
+                           {q: phase_loop(args.duration, env, log_dir, q) for q in QOS_LABEL}))
     finally:
         rclpy.try_shutdown()
         lease.release()
+    timer = {k: float(np.median([r[0][k] for r in rounds])) for k in rounds[0][0]}
+    loops = {q: {k: float(np.median([r[1][q][k] for r in rounds])) for k in rounds[0][1][q]} for q in QOS_LABEL}
     comp = compute_time()
+    bare_p99 = ", ".join(f"{r[0]['p99']:.0f}" for r in rounds)
+    chosen_p99 = ", ".join(f"{r[1]['chosen']['period_p99']:.0f}" for r in rounds)
     lines = [
         f"Machine: {platform.node()} {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
         f"RMW {os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp (default)')}, "
-        f"{args.duration:g} s per phase, 1 kHz, loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST); "
+        f"{args.duration:g} s per phase, {args.rounds} round(s) (medians over rounds; per-round p99 of the "
+        f"bare timer {bare_p99} us, of the chosen loop {chosen_p99} us), "
+        f"1 kHz, loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST); "
         f"bench process (bare timer, driver) on {scheduler}.",
         "",
         "| measurement | median | p99 | max | late share | notes |",

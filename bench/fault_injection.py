@@ -377,13 +377,14 @@ def _statuses(arr: Any) -> list[tuple[str, int, str]]:
     return [(st.name, level(st), st.message) for st in arr.status]
 
 
-def _signals(m: Any) -> dict[str, float]:
+def _signals(m: Any) -> list[dict[str, float]]:
+    """Every step of a controller_signals message (several per message: `signals_batch`)."""
     try:
-        from servo_fts.nodes.msgs import signals_dict
+        from servo_fts.nodes.msgs import signal_rows
 
-        return signals_dict(m)
+        return signal_rows(m)
     except Exception:
-        return {}
+        return []
 
 
 def held_loop(o: dict[str, Any]) -> tuple[bool, str]:
@@ -549,7 +550,7 @@ def group_second_driver(log_dir: Path) -> None:
                 return
             t0 = time.monotonic()  # from the moment it publishes
             o = loop.observe(t0, 6.0)
-            x1 = [s.get("x1") for t, s in loop.sig.items() if t >= t0 and s.get("x1") is not None]
+            x1 = [s.get("x1") for t, rows in loop.sig.items() if t >= t0 for s in rows if s.get("x1") is not None]
             jump = max((abs(b - a) for a, b in itertools.pairwise(x1)), default=math.nan)
             new = [f"{k[0]} (level {k[1]}): {m}" for k, m in loop.alarms(t0).items() if k not in before]
             # it must be about the second source, not e.g. a loop made late by the machine's load

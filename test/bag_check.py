@@ -92,8 +92,14 @@ def assert_same_as_rosbags(bag: Path) -> int:
                                               _nan_where_empty([getattr(m, field) for m in msgs], "pms_motor", names))
         elif s.type == "std_msgs/msg/Float64MultiArray":
             labels, data = cdr.multiarray(s)
-            assert labels == [x.strip() for x in msgs[0].layout.dim[0].label.split(",")]
+            assert labels == [x.strip() for x in msgs[0].layout.dim[-1].label.split(",")]
             k = data.shape[1]
-            want = np.array([list(m.data[:k]) + [np.nan] * (k - len(m.data[:k])) for m in msgs], dtype=float)
-            np.testing.assert_array_equal(data, want)
+            # Every step a row (controller_signals batches steps: rows of dim[0]); a short last row nan-padded.
+            rows = []
+            for m in msgs:
+                vals = list(m.data)
+                for i in range(0, max(len(vals), 1), k):
+                    row = vals[i:i + k]
+                    rows.append(row + [np.nan] * (k - len(row)))
+            np.testing.assert_array_equal(data, np.array(rows, dtype=float))
     return n

@@ -417,8 +417,9 @@ class InProcessDriver:
 
     Each `step()` publishes the backend's measurement on joint_states, waits for the controller's
     answer to *that* sample, and steps the backend with it. The answer is recognised on
-    controller_signals, which the controller publishes once per answered sample (its `u` is the
-    voltage_command it published with it): the n-th signals message answers the n-th sample. A
+    controller_signals, one row per answered sample (its `u` is the voltage_command it published
+    with it; start the controller with `signals_batch: 1`, so each row comes out with its sample):
+    the n-th signals row answers the n-th sample. A
     voltage_command alone (e.g. the watchdog's timer 0 V) is never taken for an answer. Nothing can
     be lost or reordered, so every consecutive period is observed (what a recorder on a busy machine
     cannot promise). Retries (re-publish) after `retry_s` without an answer; the controller ignores
@@ -450,10 +451,10 @@ class InProcessDriver:
         self.trace: list[tuple[float, float, float]] = []  # (t of measurement, y rpm, u answered)
 
     def _on_signals(self, msg: Any) -> None:
-        from servo_fts.nodes.msgs import signals_dict
+        from servo_fts.nodes.msgs import signal_rows
 
         with self._cond:
-            self._answers.append(signals_dict(msg))
+            self._answers.extend(signal_rows(msg))
             self._cond.notify_all()
 
     def measurement(self, velocity: float | None = None) -> Any:

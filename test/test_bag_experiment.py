@@ -100,7 +100,11 @@ def test_launched_run_is_a_standard_bag(launched_run) -> None:
         assert r.topics["/voltage_command"].type == "sensor_msgs/msg/JointState"
     with AnyReader([bag]) as ar:
         assert {c.topic: c.msgcount for c in ar.connections} == counts
-    assert counts["/controller_signals"] >= 1000 and counts["/fault_events"] == 2  # the initial state, the step
+    assert counts["/fault_events"] == 2  # the initial state, the step
+    with BagReader(bag) as r:
+        _, rows = decode.multiarray(r.scan(["/controller_signals"])["/controller_signals"])
+    # Every step of the 1 s window is a row, `signals_batch` (10) steps per message.
+    assert rows.shape[0] >= 1000 and counts["/controller_signals"] <= rows.shape[0] // 5
     assert_same_as_rosbags(bag)
 
 
@@ -200,7 +204,7 @@ def test_a_bag_that_does_not_cover_the_window_is_refused(launched_run) -> None:
     with pytest.raises(BagError, match=r"covers 0\.000\.\.0\.\d+ s of the experiment's window 0\.\.1 s"):
         load_run(half)
     gap = tmp / "gap"
-    _copy_bag(bag, gap, lambda t, i, n: t != "/controller_signals" or not 300 <= i < 310)
+    _copy_bag(bag, gap, lambda t, i, n: t != "/controller_signals" or i != 30)  # one message: 10 steps
     with pytest.raises(BagError, match="10 of the 1000 lock-step samples"):
         load_run(gap)
 

@@ -47,25 +47,33 @@ def test_identify_from_reported_prints_the_plant_defaults():
     assert res["d_k"] == pytest.approx(PMSParams().d_k, rel=0.02)
 
 
-def _step_bag(path, truth):
+def _step_bag(path, truth, effort: bool = True, applied_every: int = 20):
+    """Record an open-loop step as today's driver writes it, or as an older one did.
+
+    Today: effort = applied V in every joint_states, applied_voltage decimated. Older
+    (`effort=False`): only a per-sample applied_voltage. `applied_every=0`: no applied_voltage.
+    """
     be = SimBackend(truth, SensorParams(noise_rpm=0.5), dt=1e-3, seed=3)
     w = BagWriter(path)
-    cu = w.add_topic("/applied_voltage", "std_msgs/msg/Float64")
+    cu = w.add_topic("/applied_voltage", "std_msgs/msg/Float64") if applied_every else None
     cj = w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
     for k in range(2500):
         s = be.step(1.5 if k >= 100 else 0.0)
         t_ns = round(s.t * 1e9)
-        w.write(cu, t_ns, serialize_message(Float64(data=s.applied_voltage)))
-        js = JointState(name=["pms_motor"], position=[s.position], velocity=[s.velocity])
+        if cu is not None and k % applied_every == 0:
+            w.write(cu, t_ns, serialize_message(Float64(data=s.applied_voltage)))
+        js = JointState(name=["pms_motor"], position=[s.position], velocity=[s.velocity],
+                        effort=[s.applied_voltage] if effort else [])
         js.header.stamp = stamp(s.t)
         w.write(cj, t_ns, serialize_message(js))
     w.close()
 
 
-def test_identify_from_a_step_bag_recovers_the_rig(tmp_path):
+@pytest.mark.parametrize("effort,applied_every", [(True, 20), (False, 1)], ids=["effort", "old_bag"])
+def test_identify_from_a_step_bag_recovers_the_rig(tmp_path, effort, applied_every):
     truth = replace(PMSParams(), J_t=3.0e-4, d_k=7.0e-4, ripple_torque=0.0)
     bag = tmp_path / "step"
-    _step_bag(bag, truth)
+    _step_bag(bag, truth, effort, applied_every)
     out = run_identify("--bag", str(bag))
     assert out.returncode == 0, out.stderr
     res = json.loads(out.stdout)
@@ -78,3 +86,11 @@ def test_identify_refuses_a_missing_bag_without_traceback(tmp_path):
     out = run_identify("--bag", str(tmp_path / "nope"))
     assert out.returncode == 2
     assert "identify:" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_a_step_bag_without_any_applied_voltage_is_refused_with_the_reason(tmp_path):
+    bag = tmp_path / "step"
+    _step_bag(bag, PMSParams(), effort=False, applied_every=0)
+    out = run_identify("--bag", str(bag))
+    assert out.returncode != 0
+    assert "no effort" in out.stderr and "/applied_voltage" in out.stderr, out.stderr

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import rclpy
 from rclpy.context import Context
@@ -150,23 +151,54 @@ def test_a_sample_from_the_past_is_never_stepped(ctx):
     assert node.c["steps"] == steps and node.c["out_of_order"] == 1
 
 
-def test_outputs_carry_the_stamp_of_their_sample(ctx):
-    node = controller(ctx)
+def _published_rows(node, monkeypatch) -> list[dict[str, float]]:
+    from servo_fts.nodes.msgs import signal_rows
+
+    rows: list[dict[str, float]] = []
+    monkeypatch.setattr(node.pub_sig, "publish", lambda m: rows.extend(signal_rows(m)))
+    return rows
+
+
+def test_outputs_carry_the_stamp_of_their_sample(ctx, monkeypatch):
+    node = controller(ctx, signals_batch=1)
+    rows = _published_rows(node, monkeypatch)
     f = Feeder(node)
     f.run(0.1)
     m = f.msg()
     node._on_joint_states(m)
     got = (node._u_msg.header.stamp.sec, node._u_msg.header.stamp.nanosec)
     assert got == (m.header.stamp.sec, m.header.stamp.nanosec)
-    sig = dict(zip(node._sig_msg.layout.dim[0].label.split(","), node._sig_msg.data, strict=True))
+    sig = rows[-1]
     assert sig["t_sample"] == pytest.approx(f.sample.t, abs=1e-9) and sig["dt"] == pytest.approx(1e-3)
 
 
-def test_second_order_laws_publish_sigma_dot_as_s(ctx):
-    node = controller(ctx, controller_type="adftsmc2")
+def test_controller_signals_batch_every_step_and_a_deactivate_sends_the_rest(ctx, monkeypatch):
+    from servo_fts.nodes.msgs import SIGNAL_FIELDS, STEPS_LABEL
+
+    node = controller(ctx)  # signals_batch 10
+    sent = []
+    rows = _published_rows(node, monkeypatch)
+    inner = node.pub_sig.publish
+    monkeypatch.setattr(node.pub_sig, "publish", lambda m: (sent.append(
+        ([d.label for d in m.layout.dim], [d.size for d in m.layout.dim], len(m.data))), inner(m)))
+    f = Feeder(node)
+    f.run(0.025)  # 25 steps
+    assert len(sent) == 2 and len(rows) == 20
+    assert sent[0] == ([STEPS_LABEL, ",".join(SIGNAL_FIELDS)], [10, len(SIGNAL_FIELDS)], 10 * len(SIGNAL_FIELDS))
+    t = [r["t_sample"] for r in rows]
+    assert np.allclose(np.diff(t), 1e-3, atol=1e-9)  # every step once, in order
+    node.trigger_deactivate()
+    assert len(rows) == 25 and sent[-1][1] == [5, len(SIGNAL_FIELDS)]
+    with pytest.raises(ValueError, match="signals_batch"):
+        controller(ctx, signals_batch=0)
+
+
+def test_second_order_laws_publish_sigma_dot_as_s(ctx, monkeypatch):
+    node = controller(ctx, controller_type="adftsmc2", signals_batch=1)
+    rows = _published_rows(node, monkeypatch)
     f = Feeder(node)
     f.run(0.3)
-    sig = dict(zip(node._sig_msg.layout.dim[0].label.split(","), node._sig_msg.data, strict=True))
+    sig = rows[-1]
     last = node.sc.ctrl.last_output
     assert sig["s"] == last.s_dot and sig["sigma"] == last.s
 
@@ -275,6 +307,33 @@ def test_the_control_path_qos_is_overridden_the_ros_way_and_a_misspelt_override_
     assert undeclared_overrides(ctl) == ["qos_overrides./controller_signals.publisher.depth",
                                          "qos_overrides./joint_states.subscription.reliabilty"]
     ctl.destroy_node()
+
+
+def test_applied_voltage_is_decimated_but_a_stop_goes_out_with_its_sample(ctx, monkeypatch):
+    """applied_voltage every 20th sample (joint_states carries every one), and a change to 0 V at once."""
+    from servo_fts.nodes import driver as drv
+
+    node = drv.DriverNode(context=ctx)
+    applied, efforts = [], []
+    monkeypatch.setattr(node.pub_u, "publish", lambda m: applied.append((node.steps, m.data)))
+    monkeypatch.setattr(node.pub_js, "publish", lambda m: efforts.append(m.effort[0]))
+    node.steps = 0
+
+    def tick(u: float) -> None:
+        cmd = JointState(name=[JOINT_NAME], effort=[u])
+        cmd.header.stamp = node.get_clock().now().to_msg()
+        node._on_command(cmd)
+        node._tick()
+
+    for _ in range(100):
+        tick(1.0)
+    assert [k for k, _ in applied] == [1, 21, 41, 61, 81] and all(u == 1.0 for _, u in applied[1:])
+    assert len(efforts) == 100 and efforts[-1] == 1.0
+    tick(0.0)
+    assert applied[-1] == (101, 0.0)  # not at step 121
+    with pytest.raises(ValueError, match="applied_voltage_decimation"):
+        drv.DriverNode(context=ctx, parameter_overrides=[Parameter("applied_voltage_decimation", value=0)])
+    node.destroy_node()
 
 
 def test_a_driver_stall_runs_the_sim_motor_on_the_held_voltage_then_0v_and_says_so(ctx, monkeypatch):

@@ -140,7 +140,8 @@ def test_sim_deactivate_gives_0v_within_a_period_and_controller_round_trip_is_bu
     with RosHarness(tmp_path) as h:
         procs = [h.start("driver", {"timing.min_rate_fraction": 0.05}, installed=False),
                  h.start("controller", {"controller_type": "pi", "setpoint_rpm": 1000.0}, installed=False)]
-        applied = h.client.subscribe("/applied_voltage", Float64, SIGNAL_QOS, transform=lambda m: m.data)
+        # Every sample's applied voltage: joint_states effort[0] (/applied_voltage is decimated).
+        applied = h.client.subscribe("/joint_states", JointState, SIGNAL_QOS, transform=lambda m: m.effort[0])
         cmd = h.client.subscribe("/voltage_command", JointState, transform=lambda m: m.effort[0])
         js = h.client.subscribe("/joint_states", JointState, SIGNAL_QOS,
                                 transform=lambda m: m.velocity[0] * 9.549296585513721)
@@ -229,7 +230,8 @@ def test_background_job_and_bringup_stop_on_sigint(tmp_path):
         assert (tmp_path / "rc").read_text().strip() == "rc=0", job.stderr.read()
         assert "Traceback" not in job.stderr.read()
         bring = h.start("bringup", {"controller:setpoint_rpm": 500.0}, installed=True)
-        h.client.wait_for(lambda: len(applied) > 200, 60, "bringup running", procs=[bring])
+        n = len(applied)
+        h.client.wait_for(lambda: len(applied) > n + 20, 60, "bringup running", procs=[bring])
         bring.kill(signal.SIGINT)
         assert bring.proc.wait(20) == 0, bring.output()[-2000:]
         assert "Traceback" not in bring.output()

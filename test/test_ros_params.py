@@ -124,9 +124,20 @@ def test_random_values_are_accepted_exactly_when_the_core_accepts_them(loop, gai
     # (pi, the running law, is left out to keep the loop sane; the table above covers it)
     current = loop.client.get_parameters(CTRL, [f"{law}.{k}" for k in specs_of(LAWS[law].gains)])
     base = {k.split(".", 1)[1]: v for k, v in current.items()}
+    from servo_fts.nodes.params import _NUMBER_CHARS
+
+    if isinstance(value, str) and value and len(value) < 40 and set(value.strip()) <= _NUMBER_CHARS:
+        # A numeric string is read as the double it spells (`ros2 param load` of a dump: rclpy
+        # re-reads 1e-09 as a string); anything else that is not a double is refused by type.
+        try:
+            value_as_set: object = float(value)
+        except ValueError:
+            value_as_set = value
+    else:
+        value_as_set = value
     try:
-        make_gains(law, {**base, f: value})
-        expected = isinstance(value, float)  # ROS parameters are typed: an int is not a double
+        make_gains(law, {**base, f: value_as_set})
+        expected = isinstance(value_as_set, float)  # ROS parameters are typed: an int is not a double
     except (ValueError, TypeError):
         expected = False
     res = loop.client.set_parameters(CTRL, {name: value})[0]

@@ -31,7 +31,8 @@ def test_limit_nan_and_timeout_with_a_forged_driver(tmp_path):
     with RosHarness(tmp_path) as h:
         # (The supervisor would rightly hand an unreachable set point to the fallback: not this test's subject.)
         h.start("controller", {"controller_type": "adftsmc2", "setpoint_rpm": 3500.0, "u_limit": 1.2,
-                               "max_sample_age": 0.0, "supervisor.enabled": False, "feedback_timeout": 0.1,
+                               "max_sample_age": 0.0, "signals_batch": 1, "supervisor.enabled": False,
+                               "feedback_timeout": 0.1,
                                "diagnostics_period_s": 0.1}, installed=False)
         diag = h.client.subscribe("/diagnostics", DiagnosticArray)
         drv = InProcessDriver(h.client)

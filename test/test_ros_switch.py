@@ -34,7 +34,7 @@ SETPOINT = 1000.0
 def loop(tmp_path):
     with RosHarness(tmp_path) as h:
         h.ctrl = h.start("controller", {"controller_type": "pi", "setpoint_rpm": SETPOINT, "feedback_timeout": 10.0,
-                                        "max_sample_age": 0.0},
+                                        "max_sample_age": 0.0, "signals_batch": 1},
                          installed=False)
         h.drv = InProcessDriver(h.client, signals=True)
         h.drv.wait_connected()

@@ -190,24 +190,41 @@ def _multiarray_layout(data: bytes) -> tuple[list[str], int, int, list[int]]:
 
 
 def multiarray(series: RawSeries) -> tuple[list[str], np.ndarray]:
-    """std_msgs/Float64MultiArray: (names from layout.dim[0].label split at ',', data n x k)."""
+    """std_msgs/Float64MultiArray as rows x fields: (names from the last dim's label split at ',', data).
+
+    controller_signals carries several steps per message (dim[0] = steps, dim[1] = the fields,
+    servo_fts.nodes.msgs): every step is a row. A message of one dim is one row (older bags).
+    """
+    names, data, _ = multiarray_rows(series)
+    return names, data
+
+
+def multiarray_rows(series: RawSeries) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """`multiarray`, and for each row the index of the message it came in (for its log time)."""
     n = len(series)
     if n == 0:
-        return [], np.zeros((0, 0))
+        return [], np.zeros((0, 0)), np.zeros(0, dtype=np.int64)
     labels, off, k, marks = _multiarray_layout(series.payload(0))
-    names = [s.strip() for s in labels[0].split(",")] if labels else [f"c{i}" for i in range(k)]
-    if _uniform(series, np.asarray(marks, dtype=np.int64)):
+    names = [s.strip() for s in labels[-1].split(",")] if labels else [f"c{i}" for i in range(k)]
+    f = len(names) if labels else k
+    if f == 0:
+        return names, np.zeros((0, 0)), np.zeros(0, dtype=np.int64)
+    if k and k % f == 0 and _uniform(series, np.asarray(marks, dtype=np.int64)):
         idx = (series.offsets + 4 + off)[:, None] + np.arange(8 * k)
-        data = series.buf[idx].copy().view("<f8").reshape(n, k)
-        return names, data
-    out = np.full((n, k), np.nan)
+        data = series.buf[idx].copy().view("<f8").reshape(n * (k // f), f)
+        return names, data, np.repeat(np.arange(n, dtype=np.int64), k // f)
+    chunks, index = [], []
     for i in range(n):
         d = series.payload(i)
         _lab, o, kk, _ = _multiarray_layout(d)
         le = "<" if d[1] == 1 else ">"
-        vals = struct.unpack_from(f"{le}{min(k, kk)}d", d, 4 + o)
-        out[i, : len(vals)] = vals
-    return names, out
+        vals = np.frombuffer(d, dtype=le + "f8", count=kk, offset=4 + o).astype(float)
+        rows = max(1, -(-kk // f))  # a short last row is padded with nan
+        block = np.full(rows * f, np.nan)
+        block[:kk] = vals
+        chunks.append(block.reshape(rows, f))
+        index.append(np.full(rows, i, dtype=np.int64))
+    return names, np.concatenate(chunks), np.concatenate(index)
 
 
 def clock(series: RawSeries) -> np.ndarray:

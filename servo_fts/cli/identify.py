@@ -17,7 +17,7 @@ or J_t, d_k and the tacho scale of a real rig from a recorded step response.
 
     identify --from reported [--out params.yaml]
     identify --csv step.csv            # columns t (s), u (V), y (tacho V)
-    identify --bag path/to/bag         # a recorded open-loop step (applied_voltage, joint_states)
+    identify --bag path/to/bag         # a recorded open-loop step (joint_states: effort = applied V)
 """
 
 from __future__ import annotations
@@ -88,20 +88,25 @@ def _read_bag(path: Path, corner_rad_s: float) -> tuple[np.ndarray, np.ndarray, 
     from servo_fts.bagfile.reader import BagReader
 
     with BagReader(path) as r:
-        missing = [t for t in ("/applied_voltage", "/joint_states") if t not in r.topics]
-        if missing:
-            raise ValueError(f"{path}: a step-response bag needs {', '.join(missing)}")
-        series = r.scan(["/applied_voltage", "/joint_states"])
-        u = decode.float64(series["/applied_voltage"])
-        js = decode.joint_states(series["/joint_states"])
-    # The driver publishes applied_voltage(k) just before joint_states(k): pair them by index.
+        if "/joint_states" not in r.topics:
+            raise ValueError(f"{path}: a step-response bag needs /joint_states")
+        js = decode.joint_states(r.scan(["/joint_states"])["/joint_states"])
+        # joint_states(k) carries in effort[0] the voltage that acted during sample k. Bags of
+        # drivers before that (or with it empty) have it only on /applied_voltage, one message
+        # per sample published just before joint_states(k): paired by index.
+        u = js.effort
+        if not np.isfinite(u).any():
+            if "/applied_voltage" not in r.topics:
+                raise ValueError(f"{path}: joint_states carry no effort (applied voltage) and there is no "
+                                 "/applied_voltage")
+            u = decode.float64(r.scan(["/applied_voltage"])["/applied_voltage"])
     n = min(u.size, js.velocity.size)
     if n < 50:
         raise ValueError(f"{path}: only {n} samples; record at least a second of the step")
     t = js.stamp[:n] - js.stamp[0]
     dt = float(np.median(np.diff(t)))
     speed = unfilter(js.velocity[:n], corner_rad_s, dt)  # aligned with samples 1..n-1
-    # applied_voltage(k) is what acted during the sample that ended with joint_states(k):
+    # u(k) is what acted during the sample that ended with joint_states(k):
     # u[k+1] was held over [t_k, t_k+1).
     t_, u_, w_, pos_ = t[1:n - 1] - t[1], u[2:n], speed[:-1], js.position[1 : n - 1]
     # A rig's failed exchanges arrive as nan samples (the serial backend's Sample.ok = False);

@@ -266,9 +266,9 @@ def load_run(path: str | Path) -> Run:
         exp = r.experiment or {}
         events = r.events or {}
         series = r.scan([*NEEDED, *[t for t in OPTIONAL if t in present]])
-    names, sig = cdr.multiarray(series["/controller_signals"])
+    names, sig, sig_msg = cdr.multiarray_rows(series["/controller_signals"])
     js = cdr.joint_states(series["/joint_states"])
-    sig_log = series["/controller_signals"].log_ns.astype(float) * 1e-9
+    sig_log = series["/controller_signals"].log_ns.astype(float)[sig_msg] * 1e-9  # per step: its message's
     col = {n: sig[:, i] for i, n in enumerate(names)}
     if "x1" not in col or "u" not in col:
         raise BagError(f"{path}: controller_signals has no u/x1 columns (labels: {names})")

@@ -18,7 +18,8 @@ Subscribes joint_states (the "pms_motor" joint: velocity rad/s -> rpm; effort = 
            setpoint_rpm (Float64, rpm).
 Publishes  voltage_command (sensor_msgs/JointState: effort[0] = V, header.stamp = the stamp of the
            joint_states sample it answers), eta_hat (Float64, 1), controller_signals
-           (Float64MultiArray, fields named in layout.dim[0].label = servo_fts.nodes.msgs.SIGNAL_FIELDS;
+           (Float64MultiArray, `signals_batch` steps per message: rows = layout.dim[0], fields named in
+           dim[1].label = servo_fts.nodes.msgs.SIGNAL_FIELDS;
            docs/ros.md gives each signal's equation per law), /diagnostics.
 
 Lifecycle (the ros2_control controller model): configure validates; activate starts bumplessly
@@ -207,6 +208,14 @@ class ControllerNode(ManagedNode):
         if isinstance(self.eta_every, bool) or not isinstance(self.eta_every, int) or not 1 <= self.eta_every <= 1000:
             raise ValueError(f"eta_hat_decimation: must be an integer in [1, 1000], got {self.eta_every!r}")
         self._eta_countdown = 1  # the first step publishes
+        # controller_signals keeps every step, `signals_batch` of them per message: one publish
+        # per step was a tenth of the loop's CPU (issue 13). A deactivate or stop sends the rest.
+        self.signals_batch = declare(self, "signals_batch", 10, descriptor(
+            "control steps per controller_signals message (1-1000; 10 = 100 messages/s at 1 kHz; every step "
+            "is kept, rows of layout dim[0]) [steps]", P.PARAMETER_INTEGER, read_only=True))
+        if (isinstance(self.signals_batch, bool) or not isinstance(self.signals_batch, int)
+                or not 1 <= self.signals_batch <= 1000):
+            raise ValueError(f"signals_batch: must be an integer in [1, 1000], got {self.signals_batch!r}")
         diff = declare_dataclass(self, DifferentiatorParams, "differentiator.", DifferentiatorParams(),
                                  extra_doc={"kind": "one of filtered, levant"})
         v.update({"differentiator." + k: x for k, x in diff.items()})
@@ -265,10 +274,11 @@ class ControllerNode(ManagedNode):
         self.pub_sig = self.create_publisher(Float64MultiArray, "controller_signals", qos)
         self._u_msg = msgs.command_msg()
         self._eta_msg = Float64()
-        self._sig_msg = msgs.new_signals_msg()
+        self._signals = msgs.SignalBatch(self.signals_batch)
         self.pub_diag = self.create_publisher(msgs.DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(JointState, "joint_states", self._on_joint_states,
-                                 msgs.overridable(msgs.CONTROL_QOS), qos_overriding_options=msgs.control_overrides())
+                                 msgs.overridable(msgs.control_reader_qos(self._sim_time())),
+                                 qos_overriding_options=msgs.control_overrides())
         self.create_subscription(Float64, "setpoint_rpm", self._on_setpoint, 10)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.01, self._watchdog, clock=steady)
@@ -303,6 +313,7 @@ class ControllerNode(ManagedNode):
 
     def on_deactivate(self, state: State) -> TransitionCallbackReturn:
         self.active = False
+        self._flush_signals()
         self.lifecycle = "inactive"
         return SUCCESS
 
@@ -317,6 +328,9 @@ class ControllerNode(ManagedNode):
             # Reliable delivery needs the writer alive until the driver has it.
             self.pub_u.wait_for_all_acked(Duration(seconds=0.5))
         self.active = False
+        if self._signals.rows:
+            self._flush_signals()  # the last steps reach a recorder too
+            self.pub_sig.wait_for_all_acked(Duration(seconds=0.5))
 
     # -- parameters: gather, validate whole, swap at the next cycle -----------------------------
     def _on_set_parameters(self, parameters) -> SetParametersResult:
@@ -496,10 +510,13 @@ class ControllerNode(ManagedNode):
         law = self.sc.ctrl.name
         s_pub = driven_variable(law, out.s, out.s_dot)
         s_dot_pub = out.s_dot if s_pub is out.s else self._rate_of(s_pub, dt)
-        msgs.set_signals(self._sig_msg, (u, s_pub, s_dot_pub, out.u_eq, out.u_sw, out.eta_hat, out.x1, out.x2,
-                                         self.setpoint, out.s, 1.0 if eta_valid else 0.0, t,
-                                         dt if dt is not None else self.dt, float(mode)))
-        self.pub_sig.publish(self._sig_msg)
+        if self._signals.add((u, s_pub, s_dot_pub, out.u_eq, out.u_sw, out.eta_hat, out.x1, out.x2, self.setpoint,
+                              out.s, 1.0 if eta_valid else 0.0, t, dt if dt is not None else self.dt, float(mode))):
+            self._flush_signals()
+
+    def _flush_signals(self) -> None:
+        if self._signals.rows:
+            self.pub_sig.publish(self._signals.message())
 
     def _rate_of(self, x: float, dt: float | None) -> float:
         prev, self._prev_driven = self._prev_driven, x

@@ -15,7 +15,9 @@
 """The `driver` node: the motor side of the loop, behind a `Backend` (servo_fts.backends). Managed.
 
 Publishes  joint_states (sensor_msgs/JointState "pms_motor": position rad, velocity rad/s, effort =
-           the applied voltage V), applied_voltage (std_msgs/Float64, V), fault_events
+           the applied voltage V, every sample), applied_voltage (std_msgs/Float64, V; every
+           `applied_voltage_decimation`-th sample, 50 Hz by default, and at once on a change to
+           0 V), fault_events
            (diagnostic_msgs/DiagnosticArray, one per applied fault change, stamped with the sample
            time it took effect; transient local), /diagnostics, /clock (lock-step only).
 Subscribes voltage_command (sensor_msgs/JointState: effort[0] = V, header.stamp = the stamp of
@@ -82,6 +84,7 @@ from servo_fts.core.faults import FaultState
 from servo_fts.core.plant import PMSParams, SensorParams
 from servo_fts.core.timing import LoopTiming, TimingParams
 from servo_fts.nodes import msgs
+from servo_fts.nodes.inbox import Inbox
 from servo_fts.nodes.params import ManagedNode, declare, declare_dataclass, descriptor, field_descriptors
 from servo_fts.nodes.runtime import passes_through, run_node
 
@@ -191,6 +194,15 @@ class DriverNode(ManagedNode):
         v["diagnostics_period_s"] = declare(self, "diagnostics_period_s", 0.5, descriptor(
             "period of /diagnostics, also the window of the loop-rate statistics [s]", P.PARAMETER_DOUBLE,
             0.05, 60.0, read_only=ro))
+        # Every sample's applied voltage is in joint_states effort[0] (stamped, so it pairs
+        # exactly); its own topic at 1 kHz cost one publish per period (issue 13), so it is a
+        # decimated convenience stream for plotting.
+        v["applied_voltage_decimation"] = declare(self, "applied_voltage_decimation", 20, descriptor(
+            "publish applied_voltage every N-th sample (1-1000; 20 = 50 Hz at 1 kHz; every sample's is in "
+            "joint_states effort[0]) [samples]", P.PARAMETER_INTEGER, read_only=ro))
+        dec = v["applied_voltage_decimation"]
+        if isinstance(dec, bool) or not isinstance(dec, int) or not 1 <= dec <= 1000:
+            raise ValueError(f"applied_voltage_decimation: must be an integer in [1, 1000], got {dec!r}")
         for prefix, cls in (("plant.", PMSParams), ("sensor.", SensorParams)):
             for k, x in declare_dataclass(self, cls, prefix, read_only=ro).items():
                 v[prefix + k] = x
@@ -243,6 +255,7 @@ class DriverNode(ManagedNode):
         self._last_sample = Sample(0.0, math.nan, math.nan, 0.0, False)
         self._last_stamp = (0, 0)
         self._last_pub_wall = 0.0
+        self._u_countdown = 1  # the first sample publishes applied_voltage
         self._loop_timer = None
         self._idle_timer = None
         self.timing = LoopTiming(self.timing_params)
@@ -262,8 +275,18 @@ class DriverNode(ManagedNode):
         self.pub_faults = self.create_publisher(msgs.DiagnosticArray, "fault_events", msgs.EVENT_QOS)
         self.pub_diag = self.create_publisher(msgs.DiagnosticArray, "/diagnostics", 10)
         self.pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lockstep else None
-        self.create_subscription(JointState, "voltage_command", self._on_command,
-                                 msgs.overridable(msgs.CONTROL_QOS), qos_overriding_options=msgs.control_overrides())
+        # Real time: the tick takes the commands queued since the last one (it is where they act,
+        # also on the serial rig), so a command costs no executor wake-up of its own (docs/ros.md,
+        # "CPU and executor"). Lock-step: the command is the step, so it is a callback.
+        self._commands: Inbox | None = None
+        if self.lockstep:
+            self.create_subscription(JointState, "voltage_command", self._on_command,
+                                     msgs.overridable(msgs.CONTROL_QOS),
+                                     qos_overriding_options=msgs.control_overrides())
+        else:
+            self._commands = Inbox(self, JointState, "voltage_command",
+                                   msgs.overridable(msgs.control_reader_qos(False)),
+                                   qos_overriding_options=msgs.control_overrides())
         self.create_service(Trigger, "~/estop", self._on_estop)
         # The driver is the time source: its timers run on the steady clock, never on /clock (with
         # use_sim_time a lock-step driver would otherwise wait for itself).
@@ -484,7 +507,8 @@ class DriverNode(ManagedNode):
     def _now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, msg: JointState, received_ns: int = 0) -> None:
+        """Check one voltage_command and keep it as the voltage to apply (`received_ns`: DDS arrival, 0 = unknown)."""
         self.commands += 1
         if msg.name and msg.name[0] != msgs.JOINT_NAME:
             self.foreign_commands += 1
@@ -519,6 +543,9 @@ class DriverNode(ManagedNode):
             self._step(self._u, None)
 
     def _tick(self) -> None:
+        if self._commands is not None:
+            for msg, received_ns in self._commands.take_all():
+                self._on_command(msg, received_ns)
         now = time.monotonic()
         elapsed = self.timing.tick(now)
         u = 0.0
@@ -603,8 +630,12 @@ class DriverNode(ManagedNode):
             st.sec, st.nanosec = _ns(self._now_s())
         self._last_stamp = (st.sec, st.nanosec)
         applied = float(sample.applied_voltage) if math.isfinite(sample.applied_voltage) else 0.0
-        self._u_msg.data = applied
-        self.pub_u.publish(self._u_msg)
+        self._u_countdown -= 1
+        # A stop is never hidden by the decimation: a change to 0 V goes out with its sample.
+        if self._u_countdown <= 0 or (applied == 0.0 and self._u_msg.data != 0.0):
+            self._u_countdown = self.params["applied_voltage_decimation"]
+            self._u_msg.data = applied
+            self.pub_u.publish(self._u_msg)
         js.position[0] = float(sample.position)
         js.velocity[0] = float(sample.velocity) if sample.ok else math.nan
         js.effort[0] = applied
@@ -683,6 +714,8 @@ class DriverNode(ManagedNode):
         try:
             if self.backend is not None:
                 self.backend.close()
+            if getattr(self, "_commands", None) is not None:
+                self._commands.destroy()
         finally:
             super().destroy_node()
 

@@ -29,7 +29,7 @@ evidence rules, staleness; its docstring is the specification); this node only f
   RLS over every sample and feeds the detector once with the batch's newest stamp. That is what
   the estimator needs (it learns once per 20 ms window) at a fraction of the CPU (docs/ros.md,
   "CPU and executor").
-* The controller's eta_hat is evidence only when every controller_signals message of the batch
+* The controller's eta_hat is evidence only when every controller_signals step of the batch
   says eta_valid = 1 (a field that is absent counts as 0: not valid).
 * Staleness: the detector is told the steady-clock time of each batch that brought a new sample;
   with no new sample for `stale_after` the status is STALE (also when /clock stops, or a
@@ -53,6 +53,7 @@ from servo_fts.core.detection import EVIDENCE, SPECS, DetectorConfig, FaultDetec
 from servo_fts.core.plant import RPM_PER_RAD_S, PMSParams
 from servo_fts.core.rls import RlsEtaEstimator
 from servo_fts.nodes import msgs
+from servo_fts.nodes.inbox import Inbox, helper_node
 from servo_fts.nodes.params import NamedRefusalNode, declare, declare_dataclass, descriptor
 from servo_fts.nodes.runtime import run_node
 
@@ -100,7 +101,7 @@ class EtaMonitorNode(NamedRefusalNode):
         self._sig_valid = False  # every controller_signals message of the last batch that had some said eta_valid 1
         self._sig_arrival = -math.inf  # steady time of that batch
         self._last_stamp = math.nan
-        self._sig_index: tuple[str, int, int] | None = None  # (label, index of eta_hat, of eta_valid)
+        self._sig_index: tuple[str, int, int, int] | None = None  # (label, fields, i eta_hat, i eta_valid)
         self._last_level: int | None = None
         self._last_detected = False
 
@@ -111,61 +112,44 @@ class EtaMonitorNode(NamedRefusalNode):
         self._fault_msg = Bool()
         # The inputs live on a node no executor spins: their samples wait in the reader's queue.
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth), reliability=ReliabilityPolicy.RELIABLE)
-        self._inputs = self._make_input_node()
-        self._js_sub = self._inputs.create_subscription(
-            JointState, self.resolve_topic_name("joint_states"), lambda _m: None, qos)
-        self._sig_sub = self._inputs.create_subscription(
-            Float64MultiArray, self.resolve_topic_name("controller_signals"), lambda _m: None, qos)
+        self._inputs = helper_node(self)
+        self._js_in = Inbox(self, JointState, "joint_states", qos, helper=self._inputs)
+        self._sig_in = Inbox(self, Float64MultiArray, "controller_signals", qos, helper=self._inputs)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.refuse_undeclared_overrides()
         self.create_timer(self.batch_period, self._on_batch, clock=steady)
         self.create_timer(self.diag_period, self._publish_status, clock=steady)
 
-    def _make_input_node(self):
-        from rclpy.node import Node
-
-        # No global arguments (a `__node:=` remap would give it this node's name): the topics are
-        # resolved through this node, remappings included. Nothing to serve, nothing to log.
-        return Node(self.get_name() + "_inputs", namespace=self.get_namespace(), context=self.context,
-                    use_global_arguments=False, start_parameter_services=False, enable_rosout=False)
-
-    # -- taking the queued samples ------------------------------------------------------------
-    @staticmethod
-    def _take_all(sub) -> list:
-        out = []
-        with sub.handle:
-            while True:
-                got = sub.handle.take_message(sub.msg_type, sub.raw)
-                if got is None:
-                    return out
-                out.append(got[0])
-
-    def _signal_indices(self, msg: Float64MultiArray) -> tuple[int, int]:
-        label = msg.layout.dim[0].label if msg.layout.dim else msgs.SIGNAL_LABEL
+    def _signal_indices(self, msg: Float64MultiArray) -> tuple[int, int, int]:
+        """Return (fields per step, index of eta_hat, of eta_valid) of a controller_signals layout."""
+        label = msg.layout.dim[-1].label if msg.layout.dim else msgs.SIGNAL_LABEL
         if self._sig_index is None or self._sig_index[0] != label:
             names = label.split(",")
-            self._sig_index = (label, names.index("eta_hat") if "eta_hat" in names else -1,
+            self._sig_index = (label, len(names), names.index("eta_hat") if "eta_hat" in names else -1,
                                names.index("eta_valid") if "eta_valid" in names else -1)
-        return self._sig_index[1], self._sig_index[2]
+        return self._sig_index[1], self._sig_index[2], self._sig_index[3]
 
     def _on_batch(self) -> None:
         now = time.monotonic()
-        sigs = self._take_all(self._sig_sub)
+        sigs = [m for m, _ in self._sig_in.take_all()]
         if sigs:
             valid = True
             for m in sigs:
-                i_eta, i_valid = self._signal_indices(m)
+                width, i_eta, i_valid = self._signal_indices(m)
                 data = m.data
-                valid = valid and 0 <= i_valid < len(data) and data[i_valid] == 1.0
-                if 0 <= i_eta < len(data):
-                    self.eta_ctrl = float(data[i_eta])
+                if len(data) < width or i_valid < 0:
+                    valid = False
+                for row in range(0, len(data) - width + 1, width):  # every step of a batch
+                    valid = valid and data[row + i_valid] == 1.0
+                    if i_eta >= 0:
+                        self.eta_ctrl = float(data[row + i_eta])
             self._sig_valid, self._sig_arrival = valid, now
         # A batch may fall between two controller messages: the last verdict holds, but no longer
         # than stale_after (a controller that went silent has no valid estimate).
         self.ctrl_valid = self._sig_valid and now - self._sig_arrival <= self.detector.config.stale_after
         newest = math.nan
         period = 1.0 / self.rate_hz
-        for js in self._take_all(self._js_sub):
+        for js, _ in self._js_in.take_all():
             t = msgs.to_sec(js.header.stamp)
             if math.isfinite(self._last_stamp):
                 if t <= self._last_stamp:

@@ -36,10 +36,21 @@ SIGNAL_FIELDS = ("u", "s", "s_dot", "u_eq", "u_sw", "eta_hat", "x1", "x2", "r", 
                  "dt", "supervisor")
 SIGNAL_LABEL = ",".join(SIGNAL_FIELDS)
 
-# The control exchange (joint_states <-> voltage_command): reliable, so lock-step never loses a
-# step; depth 1 in real time would drop samples silently, so the depth stays 10 and the
-# controller itself skips samples older than its max_sample_age (docs/ros.md, "QoS").
+# The control exchange (joint_states <-> voltage_command), docs/ros.md "QoS". Writers are always
+# reliable: lock-step never loses a step, and a recorder or monitor that asks for reliable
+# delivery gets every sample. Readers: reliable in lock-step (the loop is the exchange); in real
+# time best effort, keep last 1 -- the loop acts on the newest sample or command only, never
+# on one DDS retransmitted or kept queued behind it (measured against the alternatives:
+# bench/bench_ros_timing.py).
 CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+REALTIME_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+def control_reader_qos(lockstep: bool) -> QoSProfile:
+    """Return the QoS of a control-path reader (the controller's joint_states, the driver's voltage_command)."""
+    return CONTROL_QOS if lockstep else REALTIME_READER_QOS
+
+
 # Per-sample signals for recording: reliable and deep, so a recorder that lags a little loses nothing.
 SIGNAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 # Lock-step runs as fast as its slowest link, so a recorder can fall far behind: writers and the
@@ -123,30 +134,70 @@ def diagnostic_array(now: Time, statuses: Iterable[DiagnosticStatus]) -> Diagnos
     return msg
 
 
+# controller_signals carries `signals_batch` control steps per message (issue 13: one publish per
+# step was a tenth of the loop's CPU): layout.dim[0] = the steps (label "steps", size = rows in
+# this message), dim[1] = the fields (label = SIGNAL_LABEL); data row-major. A reader finds the
+# field names in the last dim's label and the rows as len(data) // fields, so a single-row
+# message of one dim (bags before batching, or a foreign publisher) reads the same way.
+STEPS_LABEL = "steps"
+
+
 def signals_msg(values: Sequence[float]) -> Float64MultiArray:
-    msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=SIGNAL_LABEL, size=len(SIGNAL_FIELDS), stride=len(SIGNAL_FIELDS))]
-    msg.data = [float(v) for v in values]
-    return msg
+    """Return a one-step controller_signals message (the batched layout with one row)."""
+    batch = SignalBatch(1)
+    batch.add(values)
+    return batch.message()
 
 
-def new_signals_msg() -> Float64MultiArray:
-    """Return a signals message to reuse: the layout once, data sized; fill with `set_signals`."""
-    msg = signals_msg([0.0] * len(SIGNAL_FIELDS))
-    return msg
+class SignalBatch:
+    """controller_signals rows collected until `capacity` steps, then published as one message."""
+
+    def __init__(self, capacity: int):
+        if not 1 <= capacity <= 1000:
+            raise ValueError(f"signals batch: must be 1-1000 steps, got {capacity}")
+        self.capacity = capacity
+        self.rows = 0
+        self._values: list[float] = [0.0] * (capacity * len(SIGNAL_FIELDS))
+        self._msg = Float64MultiArray()
+
+    def add(self, values: Sequence[float]) -> bool:
+        """Append one step (one value per SIGNAL_FIELDS); return True when the batch is full."""
+        f = len(SIGNAL_FIELDS)
+        i = self.rows * f
+        buf = self._values
+        for k, v in enumerate(values):
+            buf[i + k] = float(v)
+        self.rows += 1
+        return self.rows >= self.capacity
+
+    def message(self) -> Float64MultiArray:
+        """Return the collected steps as one message and start a new batch."""
+        f = len(SIGNAL_FIELDS)
+        msg = self._msg
+        msg.layout.dim = [MultiArrayDimension(label=STEPS_LABEL, size=self.rows, stride=self.rows * f),
+                          MultiArrayDimension(label=SIGNAL_LABEL, size=f, stride=f)]
+        msg.data = self._values[: self.rows * f]
+        self.rows = 0
+        return msg
 
 
-def set_signals(msg: Float64MultiArray, values: Sequence[float]) -> None:
-    """Write `values` (one per SIGNAL_FIELDS) into `msg.data` in place."""
-    data = msg.data
-    for i, v in enumerate(values):
-        data[i] = float(v)
+def signal_names(msg: Float64MultiArray) -> list[str]:
+    """Return the field names of a controller_signals message (the last dim's label)."""
+    return msg.layout.dim[-1].label.split(",") if msg.layout.dim else list(SIGNAL_FIELDS)
+
+
+def signal_rows(msg: Float64MultiArray) -> list[dict[str, float]]:
+    """Return every step of a controller_signals message, oldest first, as {field: value}."""
+    names = signal_names(msg)
+    data = list(msg.data)
+    f = len(names) or 1
+    return [dict(zip(names, data[i:i + f], strict=False)) for i in range(0, len(data), f)]
 
 
 def signals_dict(msg: Float64MultiArray) -> dict[str, float]:
-    """Inverse of `signals_msg`, reading the field names from the layout label."""
-    names = msg.layout.dim[0].label.split(",") if msg.layout.dim else list(SIGNAL_FIELDS)
-    return dict(zip(names, msg.data, strict=False))
+    """Return the newest step of a controller_signals message as {field: value}."""
+    rows = signal_rows(msg)
+    return rows[-1] if rows else {}
 
 
 def level_of(st: DiagnosticStatus) -> int:
