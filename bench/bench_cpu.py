@@ -21,7 +21,10 @@
 Phases, one after the other, same machine and DDS settings (own ROS_DOMAIN_ID, LOCALHOST):
 1. per executor (`SERVO_FTS_EXECUTOR`, servo_fts.nodes.runtime.make_executor), the bare pair:
    two processes spun by the same runtime.spin, a 1 kHz steady timer publishing Float64 and a
-   subscriber counting them (default node options: parameter services, rosout);
+   subscriber counting them (default node options: parameter services, rosout); then the bare
+   loop: a 1 kHz timer publishing a JointState and an echo process answering each with a
+   JointState, with the product's control-path QoS -- the driver + controller topology with
+   nothing of ours, the floor that pair cannot go below;
 2. per executor, the product: driver (sim, real time), controller (adftsmc2, 1200 rpm) and
    eta_monitor, each its own process (`python -m servo_fts.nodes.<name>` from this tree).
    CPU = utime + stime of each process (all threads) over the window after a warm-up. The bench
@@ -97,10 +100,48 @@ def bare_main(role: str) -> None:
             node.safe_stop = lambda: np.save(ticks_out, np.asarray(ticks))  # runtime.spin calls it at the stop
 
         node.create_timer(PERIOD, tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
-    else:
+    elif role == "sub":
         count = [0]
         node.create_subscription(Float64, "bare", lambda m: count.__setitem__(0, count[0] + 1), 10)
+    else:
+        _bare_loop(node, role)
     runtime.spin([node])
+
+
+def _bare_loop(node, role: str) -> None:
+    """The loop's topology with nothing of ours: a 1 kHz timer publishing a JointState, an echo
+    answering each with a JointState, the product's control-path QoS (reliable writers,
+    best-effort keep-last-1 readers). The floor a driver + controller pair cannot go below.
+    """
+    from rclpy.clock import Clock, ClockType
+    from sensor_msgs.msg import JointState
+
+    from servo_fts.nodes import msgs
+
+    def joint() -> JointState:
+        m = JointState()
+        m.name, m.position, m.velocity, m.effort = [msgs.JOINT_NAME], [0.0], [0.0], [0.0]
+        return m
+
+    out = joint()
+    if role == "loop_timer":
+        pub = node.create_publisher(JointState, "bare_js", msgs.SIGNAL_QOS)
+        node.create_subscription(JointState, "bare_cmd", lambda m: None, msgs.REALTIME_READER_QOS)
+
+        def tick() -> None:
+            out.velocity[0] = time.monotonic()
+            pub.publish(out)
+
+        node.create_timer(PERIOD, tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+    else:
+        pub = node.create_publisher(JointState, "bare_cmd", msgs.CONTROL_QOS)
+
+        def echo(m: JointState) -> None:
+            out.header.stamp = m.header.stamp
+            out.effort[0] = m.velocity[0]
+            pub.publish(out)
+
+        node.create_subscription(JointState, "bare_js", echo, msgs.REALTIME_READER_QOS)
 
 
 def busy_main() -> None:
@@ -224,10 +265,10 @@ class Listener:
                 raise RuntimeError(f"no {name!r} status within {timeout:g} s")
             self.spin(0.1)
 
-    def wait_bare(self, procs: Procs, timeout: float = 120.0) -> None:
+    def wait_bare(self, procs: Procs, topic: str = "/bare", timeout: float = 120.0) -> None:
         """Until the bare publisher and subscriber are both on the graph (then the warm-up)."""
         t0 = time.monotonic()
-        while self.node.count_publishers("/bare") < 1 or self.node.count_subscribers("/bare") < 1:
+        while self.node.count_publishers(topic) < 1 or self.node.count_subscribers(topic) < 1:
             procs.check_alive()
             if time.monotonic() - t0 > timeout:
                 raise RuntimeError(f"the bare pair did not come up within {timeout:g} s")
@@ -317,7 +358,7 @@ def main() -> None:
     ap.add_argument("--busy", type=int, default=1, help="extra CPU-bound processes in the load phase")
     ap.add_argument("--profile", type=Path, help="py-spy each node (first executor) into this directory")
     ap.add_argument("--out", type=Path, help="also write the Markdown here")
-    ap.add_argument("--bare-role", choices=("pub", "sub"), help=argparse.SUPPRESS)
+    ap.add_argument("--bare-role", choices=("pub", "sub", "loop_timer", "loop_echo"), help=argparse.SUPPRESS)
     ap.add_argument("--busy-role", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.bare_role:
@@ -364,6 +405,14 @@ def main() -> None:
             p.stop()
             bare_pub, bare_sub = bare[f"bare_pub_{ex}"], bare[f"bare_sub_{ex}"]
             p = Procs(env, log_dir)
+            p.start(f"bare_loop_timer_{ex}", bare_cmd("loop_timer"), xenv)
+            p.start(f"bare_loop_echo_{ex}", bare_cmd("loop_echo"), xenv)
+            lis.wait_bare(p, "/bare_cmd")
+            loop = measure_cpu(p, args.warmup, args.duration, lis.spin)
+            loads.append(os.getloadavg()[0])
+            p.stop()
+            loop_timer, loop_echo = loop[f"bare_loop_timer_{ex}"], loop[f"bare_loop_echo_{ex}"]
+            p = Procs(env, log_dir)
             for name in NODES:
                 p.start(f"{name}_{ex}", node_cmd(name), xenv)
             lis.wait_status("servo_fts: controller", p)
@@ -384,8 +433,10 @@ def main() -> None:
                 codes = p.stop()
             total = sum(cpu.values())
             per = {name: cpu[f"{name}_{ex}"] for name in NODES}
+            pair = per["driver"] + per["controller"]
             rows.append(
-                f"| {ex} | {bare_pub:.0%} / {bare_sub:.0%} | " + " | ".join(
+                f"| {ex} | {bare_pub:.0%} / {bare_sub:.0%} | {loop_timer:.0%} / {loop_echo:.0%} "
+                f"| {pair:.0%} ({pair / (loop_timer + loop_echo):.2f}x) | " + " | ".join(
                     f"{per[n]:.0%} ({per[n] / bare_sub:.2f}x)" for n in NODES)
                 + f" | **{total:.0%}** | {rate:.0f} Hz | {state} | {list(codes.values())} |")
         if args.load_duration > 0:
@@ -441,9 +492,12 @@ def main() -> None:
         "",
         "CPU in % of one core; in brackets the ratio to the bare subscriber of the same executor, same run.",
         "",
-        "| executor | bare pub / sub | " + " | ".join(NODES) + " | nodes total | control rate | driver says "
-        "| exit codes |",
-        "|---|---|" + "---|" * len(NODES) + "---|---|---|---|",
+        "Bare loop: a 1 kHz timer publishing JointState and an echo answering each (the driver + controller "
+        "topology and QoS with nothing of ours); driver + controller in brackets as a ratio to it.",
+        "",
+        "| executor | bare pub / sub | bare loop timer / echo | driver + controller | " + " | ".join(NODES)
+        + " | nodes total | control rate | driver says | exit codes |",
+        "|---|---|---|---|" + "---|" * len(NODES) + "---|---|---|---|",
         *rows,
     ]
     if load_rows:

@@ -124,3 +124,29 @@ def test_the_real_time_driver_takes_its_commands_at_the_tick(ctx):
     assert drv._u == 0.25 and drv.commands == 3, drv.commands
     talker.destroy_node()
     drv.destroy_node()
+
+
+@pytest.mark.parametrize("lockstep", [False, True], ids=["real_time", "lock_step"])
+def test_control_path_readers_are_best_effort_keep_last_1_in_real_time_reliable_in_lock_step(ctx, lockstep):
+    """The QoS choice of docs/ros.md "QoS": real time acts on the newest only; lock-step loses nothing."""
+    from servo_fts.nodes.controller import ControllerNode
+    from servo_fts.nodes.driver import DriverNode
+
+    drv = DriverNode(context=ctx, parameter_overrides=[Parameter("lockstep", value=lockstep)])
+    ctl = ControllerNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=lockstep)])
+    want = (ReliabilityPolicy.RELIABLE, 10) if lockstep else (ReliabilityPolicy.BEST_EFFORT, 1)
+
+    def readers(node, topic):
+        subs = [x for x in node.subscriptions if x.topic_name == topic]
+        inbox = getattr(node, "_commands", None)
+        return subs + ([inbox.sub] if inbox is not None and inbox.topic == topic else [])
+
+    for topic, node in {"/voltage_command": drv, "/joint_states": ctl}.items():
+        got = readers(node, topic)
+        assert len(got) == 1, topic
+        assert (got[0].qos_profile.reliability, got[0].qos_profile.depth) == want, topic
+    for topic, node in {"/joint_states": drv, "/voltage_command": ctl}.items():
+        pubs = [x for x in node.publishers if x.topic_name == topic]
+        assert len(pubs) == 1 and pubs[0].qos_profile.reliability == ReliabilityPolicy.RELIABLE, topic
+    ctl.destroy_node()
+    drv.destroy_node()
