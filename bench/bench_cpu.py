@@ -109,9 +109,11 @@ def bare_main(role: str) -> None:
 
 
 def _bare_loop(node, role: str) -> None:
-    """The loop's topology with nothing of ours: a 1 kHz timer publishing a JointState, an echo
-    answering each with a JointState, the product's control-path QoS (reliable writers,
-    best-effort keep-last-1 readers). The floor a driver + controller pair cannot go below.
+    """Set up one half of the bare loop: the driver + controller topology with nothing of ours.
+
+    A 1 kHz timer publishing a JointState, an echo answering each with a JointState, the
+    product's control-path QoS (reliable writers, best-effort keep-last-1 readers): the floor a
+    driver + controller pair cannot go below.
     """
     from rclpy.clock import Clock, ClockType
     from sensor_msgs.msg import JointState
