@@ -20,3 +20,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture
+def ctx():
+    """Return an rclpy context of the test's own (in-process nodes, no executor), shut down after it."""
+    import rclpy
+    from rclpy.context import Context
+
+    c = Context()
+    rclpy.init(context=c, args=["test"])
+    yield c
+    rclpy.try_shutdown(context=c)

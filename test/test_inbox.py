@@ -25,21 +25,12 @@ import time
 
 import pytest
 import rclpy
-from rclpy.context import Context
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from servo_fts.nodes import msgs
 from servo_fts.nodes.inbox import Inbox
-
-
-@pytest.fixture
-def ctx():
-    c = Context()
-    rclpy.init(context=c, args=["test"])
-    yield c
-    rclpy.try_shutdown(context=c)
 
 
 def _wait_for(inbox: Inbox, n: int, timeout: float = 5.0) -> list:

@@ -25,22 +25,12 @@ import math
 
 import numpy as np
 import pytest
-import rclpy
-from rclpy.context import Context
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from servo_fts.core.plant import RPM_PER_RAD_S
 from servo_fts.core.supervisor import Mode
 from servo_fts.nodes.msgs import ERROR, JOINT_NAME, SIGNAL_QOS, stamp
-
-
-@pytest.fixture
-def ctx():
-    c = Context()
-    rclpy.init(context=c, args=["test"])
-    yield c
-    rclpy.try_shutdown(context=c)
 
 
 def controller(ctx, **params):

@@ -159,6 +159,7 @@ class SignalBatch:
         self.rows = 0
         self._values: list[float] = [0.0] * (capacity * len(SIGNAL_FIELDS))
         self._msg = Float64MultiArray()
+        self._full = self._layout(capacity)  # a full batch's layout, built once
 
     def add(self, values: Sequence[float]) -> bool:
         """Append one step (one value per SIGNAL_FIELDS); return True when the batch is full."""
@@ -172,13 +173,18 @@ class SignalBatch:
 
     def message(self) -> Float64MultiArray:
         """Return the collected steps as one message and start a new batch."""
-        f = len(SIGNAL_FIELDS)
         msg = self._msg
-        msg.layout.dim = [MultiArrayDimension(label=STEPS_LABEL, size=self.rows, stride=self.rows * f),
-                          MultiArrayDimension(label=SIGNAL_LABEL, size=f, stride=f)]
-        msg.data = self._values[: self.rows * f]
+        full = self.rows == self.capacity
+        msg.layout.dim = self._full if full else self._layout(self.rows)  # a short batch: a deactivate, a stop
+        msg.data = self._values if full else self._values[: self.rows * len(SIGNAL_FIELDS)]
         self.rows = 0
         return msg
+
+    @staticmethod
+    def _layout(rows: int) -> list[MultiArrayDimension]:
+        f = len(SIGNAL_FIELDS)
+        return [MultiArrayDimension(label=STEPS_LABEL, size=rows, stride=rows * f),
+                MultiArrayDimension(label=SIGNAL_LABEL, size=f, stride=f)]
 
 
 def signal_names(msg: Float64MultiArray) -> list[str]:
