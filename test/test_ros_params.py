@@ -20,6 +20,7 @@ law is untouched (same controller_type, no switch counted). A property test send
 """
 
 import math
+import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
@@ -251,3 +252,72 @@ def test_a_lost_service_answer_is_asked_again_or_looked_for():
     assert c.sent == 1  # its effect was there: not sent twice
     with pytest.raises(TimeoutError, match="no answer"):
         call_with_resend(Lossy(lost=10**9), "x", lambda: None, timeout=0.2, resend_s=None)
+
+
+def test_a_lost_parameter_answer_is_asked_again_or_found_in_force():
+    """Send a lost read again; find a lost set's values in force, or send it again when they are not.
+
+    ParamClient: a set whose answer was lost is not sent twice when its values are in force, and is
+    sent again when they are not (the request itself was lost).
+    """
+    from types import SimpleNamespace
+
+    from rcl_interfaces.msg import SetParametersResult
+    from rclpy.task import Future
+
+    from servo_fts.rostools import rosutil
+
+    class LossyParams:
+        """Drop the answers to the first `lost` requests, as Fast DDS does before the reader is matched.
+
+        `apply_lost`: a set whose answer was lost still took effect.
+        """
+
+        def __init__(self, lost: int, apply_lost: bool):
+            self.lost, self.apply_lost = lost, apply_lost
+            self.sent = {"get": 0, "set": 0}
+            self.values: dict[str, object] = {"a": 1.0}
+
+        def services_are_ready(self):
+            return True
+
+        def _future(self, kind, answer):
+            self.sent[kind] += 1
+            f = Future()
+            if sum(self.sent.values()) > self.lost:
+                f.set_result(answer())
+            return f
+
+        def get_parameters(self, names):
+            from rclpy.parameter import Parameter
+
+            return self._future("get", lambda: SimpleNamespace(
+                values=[Parameter(n, value=self.values[n]).to_parameter_msg().value for n in names]))
+
+        def set_parameters(self, params):
+            if sum(self.sent.values()) >= self.lost or self.apply_lost:
+                self.values.update({p.name: p.value for p in params})
+            return self._future("set", lambda: SimpleNamespace(
+                results=[SetParametersResult(successful=True) for _ in params]))
+
+    def client(fake):
+        pc = rosutil.ParamClient(node=None)
+        pc._client = lambda remote: fake
+        pc._pause = lambda: time.sleep(0.001)
+        return pc
+
+    old = rosutil.RESEND_S
+    rosutil.RESEND_S = 0.05
+    try:
+        fake = LossyParams(lost=1, apply_lost=False)
+        assert client(fake).get("/n", ["a"], timeout=5.0) == {"a": 1.0} and fake.sent["get"] == 2
+        fake = LossyParams(lost=1, apply_lost=True)  # the answer was lost, the work was done
+        client(fake).set("/n", {"a": 2.0}, timeout=5.0)
+        assert fake.values["a"] == 2.0 and fake.sent["set"] == 1
+        fake = LossyParams(lost=1, apply_lost=False)  # the request was lost: sent again
+        client(fake).set("/n", {"a": 3.0}, timeout=5.0)
+        assert fake.values["a"] == 3.0 and fake.sent["set"] == 2
+        with pytest.raises(rosutil.BagError, match="timed out"):
+            client(LossyParams(lost=10**9, apply_lost=False)).set("/n", {"a": 4.0}, timeout=0.3)
+    finally:
+        rosutil.RESEND_S = old

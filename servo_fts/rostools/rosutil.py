@@ -145,16 +145,43 @@ class ParamClient:
             self._pause()
         return True
 
-    def _answer(self, remote: str, what: str, call: Any, timeout: float) -> Any:
+    def _answer(self, remote: str, what: str, call: Any, timeout: float,
+                done: Callable[[], bool] | None = None) -> Any:
+        """Return the answer of one parameter-service call, asked again while it is lost.
+
+        Fast DDS loses the answer to a new client now and then (`call_with_resend`): measured as
+        an `experiment` whose first set_parameters to /controller never got its answer in 30 s on
+        a loaded machine. A read is sent again after RESEND_S without an answer. For a set,
+        `done()` (are the values in force?) is asked first: true ends the wait with None, the lost
+        answer's work was done; false sends the same values again.
+        """
         if not self.available(remote, timeout):
             raise BagError(f"node {remote} is not running (its parameter services do not answer)")
-        future = call(self._client(remote))
+        client = self._client(remote)
+        futures = [call(client)]
         end = time.monotonic() + timeout
-        while not future.done():
-            if time.monotonic() > end:
-                raise BagError(f"{remote}: {what} timed out after {timeout} s")
+        sent = time.monotonic()
+        while True:
+            for f in futures:
+                if f.done():
+                    return f.result()
+            now = time.monotonic()
+            if now > end:
+                raise BagError(f"{remote}: {what} timed out after {timeout} s ({len(futures)} requests)")
+            if now - sent > RESEND_S:
+                if done is not None and done():
+                    return None
+                futures.append(call(client))
+                sent = time.monotonic()
             self._pause()
-        return future.result()
+
+    def _in_force(self, remote: str, values: dict[str, Any]) -> bool:
+        """Whether `remote` already holds every one of `values` (a set whose answer was lost)."""
+        want = {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
+        try:
+            return self.get(remote, list(want), timeout=min(RESEND_S, 1.0)) == want
+        except BagError:
+            return False
 
     def list_names(self, remote: str, timeout: float = 2.0) -> list[str]:
         return sorted(self._answer(remote, "list_parameters", lambda c: c.list_parameters(), timeout).result.names)
@@ -184,14 +211,23 @@ class ParamClient:
 
     def set_results(self, remote: str, values: dict[str, Any], timeout: float = 3.0) -> list[Any]:
         """One SetParametersResult per parameter (each set on its own, in order)."""
+        from rcl_interfaces.msg import SetParametersResult
+
         params = _params(values)
-        return list(self._answer(remote, "set_parameters", lambda c: c.set_parameters(params), timeout).results)
+        res = self._answer(remote, "set_parameters", lambda c: c.set_parameters(params), timeout,
+                           done=lambda: self._in_force(remote, values))
+        if res is None:  # the answer was lost, the values are in force
+            return [SetParametersResult(successful=True, reason="") for _ in params]
+        return list(res.results)
 
     def set_atomically(self, remote: str, values: dict[str, Any], timeout: float = 3.0) -> Any:
         """One SetParametersResult for all: either every value is taken or none."""
+        from rcl_interfaces.msg import SetParametersResult
+
         params = _params(values)
-        return self._answer(remote, "set_parameters_atomically",
-                            lambda c: c.set_parameters_atomically(params), timeout).result
+        res = self._answer(remote, "set_parameters_atomically", lambda c: c.set_parameters_atomically(params),
+                           timeout, done=lambda: self._in_force(remote, values))
+        return SetParametersResult(successful=True, reason="") if res is None else res.result
 
     def set(self, remote: str, values: dict[str, Any], timeout: float = 3.0) -> None:
         """Set parameters (one request, applied in order); raise BagError naming any refusal."""
