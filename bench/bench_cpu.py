@@ -112,8 +112,8 @@ def _bare_loop(node, role: str) -> None:
     """Set up one half of the bare loop: the driver + controller topology with nothing of ours.
 
     A 1 kHz timer publishing a JointState, an echo answering each with a JointState, the
-    product's control-path QoS (reliable writers, best-effort keep-last-1 readers): the floor a
-    driver + controller pair cannot go below.
+    product's control-path QoS (servo_fts.nodes.msgs): the floor a driver + controller pair
+    cannot go below.
     """
     from rclpy.clock import Clock, ClockType
     from sensor_msgs.msg import JointState
@@ -128,7 +128,7 @@ def _bare_loop(node, role: str) -> None:
     out = joint()
     if role == "loop_timer":
         pub = node.create_publisher(JointState, "bare_js", msgs.SIGNAL_QOS)
-        node.create_subscription(JointState, "bare_cmd", lambda m: None, msgs.REALTIME_READER_QOS)
+        node.create_subscription(JointState, "bare_cmd", lambda m: None, msgs.control_reader_qos(False))
 
         def tick() -> None:
             out.velocity[0] = time.monotonic()
@@ -143,7 +143,7 @@ def _bare_loop(node, role: str) -> None:
             out.effort[0] = m.velocity[0]
             pub.publish(out)
 
-        node.create_subscription(JointState, "bare_js", echo, msgs.REALTIME_READER_QOS)
+        node.create_subscription(JointState, "bare_js", echo, msgs.control_reader_qos(False))
 
 
 def busy_main() -> None:

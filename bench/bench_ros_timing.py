@@ -24,9 +24,9 @@ Phases (each `--duration` s, one after the other, same machine, same DDS setting
 3. the loop: the real `controller` executable (separate process, real-time mode, adftsmc2 at
    1000 rpm) against the driver node, run here with its tick and command check
    instrumented (the same managed DriverNode class the `driver` executable runs), three times:
-   with the chosen control-path QoS (reliable writers, best-effort keep-last-1 readers in real
-   time) and with two alternatives set through the nodes' qos_overrides.* parameters (reliable
-   everywhere, readers keep last 10; best effort everywhere, keep last 1).
+   with the chosen control-path QoS (reliable, keep last 10) and with two alternatives set
+   through the nodes' qos_overrides.* parameters (best-effort keep-last-1 readers with reliable
+   writers; best effort everywhere, keep last 1).
    With `--rounds N` phases 1 and 3 are repeated N times, interleaved, and every figure is the
    median over the rounds.
    Period jitter = tick interval - 1 ms; sensor-to-command latency = arrival of a
@@ -152,24 +152,22 @@ def phase_pingpong(duration: float, env: dict[str, str]) -> dict[str, float]:
     return out
 
 
-# The chosen control-path QoS (servo_fts.nodes.msgs: reliable writers, best-effort keep-last-1
-# readers in real time) against two alternatives, set through the nodes' qos_overrides.*:
-# reliable everywhere (the readers reliable, keep last 10: what the nodes did before), and the
-# sensor-data convention everywhere (best effort, keep last 1 on all four endpoints).
+# The chosen control-path QoS (servo_fts.nodes.msgs: reliable, keep last 10, writers and
+# readers) against two alternatives, set through the nodes' qos_overrides.*: best-effort
+# keep-last-1 readers with the writers reliable, and the sensor-data convention everywhere
+# (best effort, keep last 1 on all four endpoints).
 BEST_EFFORT = {"reliability": "best_effort", "history": "keep_last", "depth": 1}
-RELIABLE = {"reliability": "reliable", "history": "keep_last", "depth": 10}
 ENDPOINTS = {"driver": ("/joint_states.publisher", "/voltage_command.subscription"),
              "controller": ("/joint_states.subscription", "/voltage_command.publisher")}
 READERS = {"driver": ("/voltage_command.subscription",), "controller": ("/joint_states.subscription",)}
-VARIANTS = ("chosen", "reliable", "best_effort")
+VARIANTS = ("chosen", "readers_best_effort", "best_effort")
 
 
 def qos_params(node: str, qos: str) -> dict[str, object]:
     if qos == "chosen":
         return {}
-    if qos == "reliable":
-        return {f"qos_overrides.{e}.{k}": v for e in READERS[node] for k, v in RELIABLE.items()}
-    return {f"qos_overrides.{e}.{k}": v for e in ENDPOINTS[node] for k, v in BEST_EFFORT.items()}
+    endpoints = READERS[node] if qos == "readers_best_effort" else ENDPOINTS[node]
+    return {f"qos_overrides.{e}.{k}": v for e in endpoints for k, v in BEST_EFFORT.items()}
 
 
 def phase_loop(duration: float, env: dict[str, str], log_dir: Path, qos: str = "chosen") -> dict[str, float]:
@@ -233,8 +231,8 @@ def phase_loop(duration: float, env: dict[str, str], log_dir: Path, qos: str = "
     return out
 
 
-QOS_LABEL = {"chosen": "reliable writers, best-effort keep-last-1 readers (chosen)",
-             "reliable": "reliable everywhere, readers keep last 10",
+QOS_LABEL = {"chosen": "reliable, keep last 10 (chosen)",
+             "readers_best_effort": "reliable writers, best-effort keep-last-1 readers",
              "best_effort": "best effort everywhere, keep last 1"}
 
 

@@ -107,25 +107,26 @@ def test_the_real_time_driver_takes_its_commands_at_the_tick(ctx):
         assert drv.commands == n and drv._u == u
     drv._tick()
     assert drv._last_sample.applied_voltage == pytest.approx(1.5)
-    # Real time keeps the newest command only (best effort, keep last 1): a burst is one command.
+    # A burst between two ticks: every command is checked, the newest is the one applied.
     for u in (2.0, -1.0, 0.25):
         send(u)
     time.sleep(0.2)
     drv._tick()
-    assert drv._u == 0.25 and drv.commands == 3, drv.commands
+    assert drv._u == 0.25 and drv.commands == 5, drv.commands
+    assert drv._last_sample.applied_voltage == pytest.approx(0.25)
     talker.destroy_node()
     drv.destroy_node()
 
 
 @pytest.mark.parametrize("lockstep", [False, True], ids=["real_time", "lock_step"])
-def test_control_path_readers_are_best_effort_keep_last_1_in_real_time_reliable_in_lock_step(ctx, lockstep):
-    """The QoS choice of docs/ros.md "QoS": real time acts on the newest only; lock-step loses nothing."""
+def test_control_path_endpoints_are_reliable_keep_last_10_in_both_modes(ctx, lockstep):
+    """The QoS choice of docs/ros.md "QoS": lock-step loses nothing; real time acts on the newest only."""
     from servo_fts.nodes.controller import ControllerNode
     from servo_fts.nodes.driver import DriverNode
 
     drv = DriverNode(context=ctx, parameter_overrides=[Parameter("lockstep", value=lockstep)])
     ctl = ControllerNode(context=ctx, parameter_overrides=[Parameter("use_sim_time", value=lockstep)])
-    want = (ReliabilityPolicy.RELIABLE, 10) if lockstep else (ReliabilityPolicy.BEST_EFFORT, 1)
+    want = (ReliabilityPolicy.RELIABLE, 10)
 
     def readers(node, topic):
         subs = [x for x in node.subscriptions if x.topic_name == topic]

@@ -36,19 +36,22 @@ SIGNAL_FIELDS = ("u", "s", "s_dot", "u_eq", "u_sw", "eta_hat", "x1", "x2", "r", 
                  "dt", "supervisor")
 SIGNAL_LABEL = ",".join(SIGNAL_FIELDS)
 
-# The control exchange (joint_states <-> voltage_command), docs/ros.md "QoS". Writers are always
-# reliable: lock-step never loses a step, and a recorder or monitor that asks for reliable
-# delivery gets every sample. Readers: reliable in lock-step (the loop is the exchange); in real
-# time best effort, keep last 1 -- the loop acts on the newest sample or command only, never
-# on one DDS retransmitted or kept queued behind it (measured against the alternatives:
-# bench/bench_ros_timing.py).
+# The control exchange (joint_states <-> voltage_command), docs/ros.md "QoS": reliable, keep
+# last 10, writers and readers, in both modes. Lock-step never loses a step; in real time the
+# loop still acts on the newest only (the controller skips samples older than max_sample_age,
+# the driver keeps the newest command it takes at the tick). Best-effort keep-last-1 readers
+# were measured as the real-time alternative (bench/bench_ros_timing.py) and are available
+# through qos_overrides.*, but not the default: with them a restarted driver once never got a
+# command in a fresh-clone run (1 of 4), for a reason not found.
 CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
-REALTIME_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 def control_reader_qos(lockstep: bool) -> QoSProfile:
-    """Return the QoS of a control-path reader (the controller's joint_states, the driver's voltage_command)."""
-    return CONTROL_QOS if lockstep else REALTIME_READER_QOS
+    """Return the QoS of a control-path reader (the controller's joint_states, the driver's voltage_command).
+
+    The same in both modes today (see above); one place to change it.
+    """
+    return CONTROL_QOS
 
 
 # Per-sample signals for recording: reliable and deep, so a recorder that lags a little loses nothing.
