@@ -158,22 +158,15 @@ class ParamClient:
         if not self.available(remote, timeout):
             raise BagError(f"node {remote} is not running (its parameter services do not answer)")
         client = self._client(remote)
-        futures = [call(client)]
-        end = time.monotonic() + timeout
-        sent = time.monotonic()
-        while True:
-            for f in futures:
-                if f.done():
-                    return f.result()
-            now = time.monotonic()
-            if now > end:
-                raise BagError(f"{remote}: {what} timed out after {timeout} s ({len(futures)} requests)")
-            if now - sent > RESEND_S:
-                if done is not None and done():
-                    return None
-                futures.append(call(client))
-                sent = time.monotonic()
-            self._pause()
+
+        class _Calls:  # call_with_resend's client: each call_async sends this call again
+            def call_async(self, _request: Any) -> Any:
+                return call(client)
+
+        try:
+            return call_with_resend(_Calls(), None, self._pause, timeout, RESEND_S, done, what)
+        except TimeoutError:
+            raise BagError(f"{remote}: {what} timed out after {timeout} s") from None
 
     def _in_force(self, remote: str, values: dict[str, Any]) -> bool:
         """Whether `remote` already holds every one of `values` (a set whose answer was lost)."""
