@@ -128,7 +128,7 @@ def _bare_loop(node, role: str) -> None:
     out = joint()
     if role == "loop_timer":
         pub = node.create_publisher(JointState, "bare_js", msgs.SIGNAL_QOS)
-        node.create_subscription(JointState, "bare_cmd", lambda m: None, msgs.control_reader_qos(False))
+        node.create_subscription(JointState, "bare_cmd", lambda m: None, msgs.CONTROL_QOS)
 
         def tick() -> None:
             out.velocity[0] = time.monotonic()
@@ -143,7 +143,7 @@ def _bare_loop(node, role: str) -> None:
             out.effort[0] = m.velocity[0]
             pub.publish(out)
 
-        node.create_subscription(JointState, "bare_js", echo, msgs.control_reader_qos(False))
+        node.create_subscription(JointState, "bare_js", echo, msgs.CONTROL_QOS)
 
 
 def busy_main() -> None:

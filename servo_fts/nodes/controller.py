@@ -277,7 +277,7 @@ class ControllerNode(ManagedNode):
         self._signals = msgs.SignalBatch(self.signals_batch)
         self.pub_diag = self.create_publisher(msgs.DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(JointState, "joint_states", self._on_joint_states,
-                                 msgs.overridable(msgs.control_reader_qos(self._sim_time())),
+                                 msgs.overridable(msgs.CONTROL_QOS),
                                  qos_overriding_options=msgs.control_overrides())
         self.create_subscription(Float64, "setpoint_rpm", self._on_setpoint, 10)
         steady = Clock(clock_type=ClockType.STEADY_TIME)

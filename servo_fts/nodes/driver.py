@@ -285,7 +285,7 @@ class DriverNode(ManagedNode):
                                      qos_overriding_options=msgs.control_overrides())
         else:
             self._commands = Inbox(self, JointState, "voltage_command",
-                                   msgs.overridable(msgs.control_reader_qos(False)),
+                                   msgs.overridable(msgs.CONTROL_QOS),
                                    qos_overriding_options=msgs.control_overrides())
         self.create_service(Trigger, "~/estop", self._on_estop)
         # The driver is the time source: its timers run on the steady clock, never on /clock (with

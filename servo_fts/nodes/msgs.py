@@ -44,16 +44,6 @@ SIGNAL_LABEL = ",".join(SIGNAL_FIELDS)
 # through qos_overrides.*, but not the default: with them a restarted driver once never got a
 # command in a fresh-clone run (1 of 4), for a reason not found.
 CONTROL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
-
-
-def control_reader_qos(lockstep: bool) -> QoSProfile:
-    """Return the QoS of a control-path reader (the controller's joint_states, the driver's voltage_command).
-
-    The same in both modes today (see above); one place to change it.
-    """
-    return CONTROL_QOS
-
-
 # Per-sample signals for recording: reliable and deep, so a recorder that lags a little loses nothing.
 SIGNAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 # Lock-step runs as fast as its slowest link, so a recorder can fall far behind: writers and the
