@@ -15,10 +15,11 @@
 """Child processes that never outlive their launcher: the one place servo_fts starts processes.
 
 Used by `experiment --launch` and the campaign (servo_fts.experiments.launch), scripts/demo.sh
-(through `experiment --launch`) and the test harness (test/ros_harness.py).
+(through `experiment --launch`), `bringup` (its process-per-node children) and the test harness
+(test/ros_harness.py).
 
 * Each child runs in its own process group (so `stop()` reaches anything it forks) with its output
-  in a log file.
+  in a log file, or on the launcher's own output (`log_path=None`, as bringup shows its nodes').
 * Each child dies with its launcher, also when the launcher is SIGKILLed: it is started through a
   tiny trampoline that sets PR_SET_PDEATHSIG (prctl(2), SIGKILL) and then execs the command; the
   flag survives exec. (The kernel sends it when the launching *thread* ends: start children from
@@ -60,16 +61,23 @@ def package_env(extra: dict[str, str] | None = None) -> dict[str, str]:
 
 
 class NodeProcess:
-    """One child process (command `cmd`) in its own process group, output in `log_path`."""
+    """One child process (command `cmd`) in its own process group, output in `log_path`.
 
-    def __init__(self, cmd: list[str], env: dict[str, str] | None, log_path: Path):
+    With `log_path` None the child writes to the launcher's stdout/stderr and `output()` is empty.
+    """
+
+    def __init__(self, cmd: list[str], env: dict[str, str] | None, log_path: Path | None):
         self.cmd = list(cmd)
-        self.log_path = Path(log_path)
-        self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        self._log = open(self.log_path, "wb")
+        self.log_path = None if log_path is None else Path(log_path)
+        if self.log_path is not None:
+            self.log_path.parent.mkdir(parents=True, exist_ok=True)
+            self._log = open(self.log_path, "wb")
+        else:
+            self._log = None
         self.proc = subprocess.Popen(
             [sys.executable, "-S", "-c", _TRAMPOLINE, str(os.getpid()), *self.cmd],
-            env=env if env is not None else package_env(), stdout=self._log, stderr=subprocess.STDOUT,
+            env=env if env is not None else package_env(), stdout=self._log,
+            stderr=None if self._log is None else subprocess.STDOUT,
             stdin=subprocess.DEVNULL, start_new_session=True)
 
     @property
@@ -80,6 +88,8 @@ class NodeProcess:
         return self.proc.poll() is None
 
     def output(self, tail: int | None = None) -> str:
+        if self._log is None:
+            return ""
         if not self._log.closed:
             self._log.flush()
         try:
@@ -105,6 +115,6 @@ class NodeProcess:
             except subprocess.TimeoutExpired:
                 continue
         self.kill(signal.SIGKILL)  # anything the child left behind in its group
-        if not self._log.closed:
+        if self._log is not None and not self._log.closed:
             self._log.close()
         return self.proc.returncode

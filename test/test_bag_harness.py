@@ -106,3 +106,18 @@ def test_node_process_stop_escalates_and_reports_the_exit_code(tmp_path: Path) -
         assert time.monotonic() < deadline
         time.sleep(0.05)
     assert p.stop(timeout=0.5) == -signal.SIGTERM and not p.alive()
+
+
+def test_node_process_without_a_log_writes_to_the_launchers_output(tmp_path: Path) -> None:
+    # bringup's children: their output is the user's, on bringup's own terminal.
+    out = tmp_path / "launcher.out"
+    launcher = ("import sys; from servo_fts.processes import NodeProcess; "
+                "p = NodeProcess([sys.executable, '-c', 'import sys; print(\"child-out\"); "
+                "print(\"child-err\", file=sys.stderr)'], None, None); "
+                "p.proc.wait(20); print(p.stop(), repr(p.output()))")
+    with open(out, "wb") as f:
+        rc = subprocess.run([sys.executable, "-c", launcher], env=package_env(), stdout=f, stderr=subprocess.STDOUT,
+                            timeout=60).returncode
+    text = out.read_text()
+    assert rc == 0, text
+    assert "child-out" in text and "child-err" in text and "0 ''" in text

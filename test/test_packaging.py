@@ -283,3 +283,47 @@ def test_lint_fix_drops_trailing_blank_lines_and_an_extra_blank_line():
     src = "def f():\n    x = 1\n\n\n    return x\n\n\n\n"
     assert lf.fix_lines(src, [(5, "E303"), (8, "W391")]) == "def f():\n    x = 1\n\n    return x\n"
     assert lf.fix_lines(src, []) == src  # only what flake8 pointed at
+
+
+def _package_imports() -> dict[str, set[str]]:
+    """Module -> the servo_fts modules it imports (any level: top, function body, TYPE_CHECKING)."""
+    pkg_root = ROOT / "servo_fts"
+    modules = {}
+    for path in pkg_root.rglob("*.py"):
+        name = ".".join(path.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
+        modules[name] = path
+    graph: dict[str, set[str]] = {m: set() for m in modules}
+    for name, path in modules.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        for node in ast.walk(ast.parse(path.read_text())):
+            targets: list[str] = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    parts = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    base = ".".join(parts + ([node.module] if node.module else []))
+                targets = [base] + [f"{base}.{a.name}" for a in node.names]
+            graph[name] |= {t for t in targets if t in modules and t != name}
+    return graph
+
+
+def test_the_package_has_no_import_cycles():
+    graph = _package_imports()
+    assert len(graph) > 50  # the walk found the package
+    state: dict[str, int] = {}  # 1 on the current path, 2 done
+
+    def visit(module: str, path: list[str]) -> None:
+        state[module] = 1
+        for dep in sorted(graph[module]):
+            if state.get(dep) == 1:
+                cycle = [*path[path.index(dep):], dep] if dep in path else [module, dep]
+                pytest.fail("import cycle: " + " -> ".join(cycle))
+            if dep not in state:
+                visit(dep, [*path, dep])
+        state[module] = 2
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module, [module])

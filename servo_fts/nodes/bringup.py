@@ -32,8 +32,6 @@ from __future__ import annotations
 import importlib
 import os
 import shutil
-import signal
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -42,6 +40,7 @@ from typing import Any
 import yaml
 
 from servo_fts import system
+from servo_fts.processes import NodeProcess
 
 USAGE = "usage: bringup [sim|rig] [name:=value ...] [--multithreaded] [--ros-args ...]"
 
@@ -114,21 +113,6 @@ def process_command(spec: system.NodeSpec, base: Path) -> list[str]:
     return cmd + (["--ros-args", *ros] if ros else [])
 
 
-def stop_process(proc: subprocess.Popen, timeout: float = 5.0) -> None:
-    """SIGINT (a clean stop: the recorder closes its bag), then SIGTERM, then SIGKILL, to the process group."""
-    for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
-        if proc.poll() is not None:
-            return
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            return
-        try:
-            proc.wait(wait)
-        except subprocess.TimeoutExpired:
-            continue
-
-
 def make_factory(path: str) -> Any:
     """Import "module:Class" of a description entry."""
     module, _, name = path.partition(":")
@@ -180,12 +164,12 @@ def main(args: list[str] | None = None) -> None:
                        signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         except Exception as exc:  # RCLError: a bad --ros-args or params file
             _fail(f"cannot parse the ROS arguments: {one_line(exc)}")
-        procs: list[subprocess.Popen] = []
+        procs: list[NodeProcess] = []
         nodes: list[Any] = []
         try:
             for i, spec in enumerate(described.nodes):
                 if spec.factory is None:
-                    procs.append(subprocess.Popen(commands[i], stdin=subprocess.DEVNULL, start_new_session=True))
+                    procs.append(NodeProcess(commands[i], dict(os.environ), None))
                 else:
                     nodes.append(make_factory(spec.factory)())
         except (ValueError, TypeError, FileNotFoundError, ParameterException, OSError) as exc:
@@ -193,7 +177,7 @@ def main(args: list[str] | None = None) -> None:
                 n.destroy_node()
             rclpy.try_shutdown()
             for p in procs:
-                stop_process(p)
+                p.stop()
             _fail(str(exc))
         try:
             from servo_fts.nodes.params import undeclared_overrides
@@ -212,7 +196,7 @@ def main(args: list[str] | None = None) -> None:
             spin(nodes, multithreaded=multithreaded)
         finally:
             for p in procs:
-                stop_process(p)
+                p.stop()
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from servo_fts.core.laws.base import REGRESSORS
+from servo_fts.core.laws.base import REGRESSORS, ControlLaw, FaultRegressor
 from servo_fts.core.ops import SCALAR, Ops
 from servo_fts.core.params import spec
 
@@ -50,3 +50,20 @@ class AdaptationOptions:
             raise ValueError(f"{prefix}regressor: unknown {self.regressor!r}, expected one of {REGRESSORS}")
         if not isinstance(self.projection, bool):
             raise ValueError(f"{prefix}projection: expected a bool, got {self.projection!r}")
+
+
+class AdaptiveLaw(ControlLaw):
+    """A law with an online eta estimate: holds its gains, its fault regressor and eta_hat."""
+
+    has_estimator = True
+    _eta_hat: float
+
+    def __init__(self, model, gains: AdaptationOptions, u_limit: float, regressor: FaultRegressor):
+        # The regressor must be the one gains.regressor names, built for the plant (make_law does).
+        self.gains = gains
+        self.regressor = regressor
+        super().__init__(model, u_limit)
+
+    @property
+    def eta_hat(self) -> float:
+        return self._eta_hat

@@ -35,8 +35,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from servo_fts.core.laws.adaptive import AdaptationOptions, exact_first_order
-from servo_fts.core.laws.base import ControlLaw, FaultRegressor, LawOutput, project_eta
+from servo_fts.core.laws.adaptive import AdaptationOptions, AdaptiveLaw, exact_first_order
+from servo_fts.core.laws.base import LawOutput, project_eta
 from servo_fts.core.params import spec, validate_dataclass
 
 
@@ -53,25 +53,15 @@ class ADFTSMC1Gains(AdaptationOptions):
         self.check_options("")
 
 
-class ADFTSMC1(ControlLaw):
+class ADFTSMC1(AdaptiveLaw):
     name = "adftsmc1"
-    has_estimator = True
-
-    def __init__(self, model, gains: ADFTSMC1Gains, u_limit: float, regressor: FaultRegressor):
-        # The regressor must be the one gains.regressor names, built for the plant (make_law does).
-        self.gains = gains
-        self.regressor = regressor
-        super().__init__(model, u_limit)
+    gains: ADFTSMC1Gains
 
     def reset(self) -> None:
         self.u = 0.0
         self._eta_hat = self.gains.eta0
         self._s_prev = 0.0
         self._primed = False  # no previous s yet (the same for every run of a batch)
-
-    @property
-    def eta_hat(self) -> float:
-        return self._eta_hat
 
     def handover(self, u_last: float, x1: float, x2: float, r: float) -> None:
         self.u = self._clip(u_last)

@@ -42,9 +42,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from servo_fts.core.laws.adaptive import AdaptationOptions, exact_first_order
+from servo_fts.core.laws.adaptive import AdaptationOptions, AdaptiveLaw, exact_first_order
 from servo_fts.core.laws.antiwindup import antiwindup_field, check_antiwindup, integrand, tracking_time_field
-from servo_fts.core.laws.base import ControlLaw, FaultRegressor, LawOutput, project_eta
+from servo_fts.core.laws.base import LawOutput, project_eta
 from servo_fts.core.params import spec, validate_dataclass
 
 
@@ -66,15 +66,9 @@ class ADFTSMC2Gains(AdaptationOptions):
         check_antiwindup(self.antiwindup)
 
 
-class ADFTSMC2(ControlLaw):
+class ADFTSMC2(AdaptiveLaw):
     name = "adftsmc2"
-    has_estimator = True
-
-    def __init__(self, model, gains: ADFTSMC2Gains, u_limit: float, regressor: FaultRegressor):
-        # The regressor must be the one gains.regressor names, built for the plant (make_law does).
-        self.gains = gains
-        self.regressor = regressor
-        super().__init__(model, u_limit)
+    gains: ADFTSMC2Gains
 
     def reset(self) -> None:
         self.u = 0.0
@@ -82,10 +76,6 @@ class ADFTSMC2(ControlLaw):
         self.int2_e = 0.0
         self.int_u = 0.0
         self._eta_hat = self.gains.eta0
-
-    @property
-    def eta_hat(self) -> float:
-        return self._eta_hat
 
     def _coefficients(self, x1: float, x2: float, e: float, sg: float, sigma_dot0: float,
                       phi: float) -> tuple[float, float, float]:
