@@ -250,6 +250,35 @@ def test_driver_refuses_fault_times_it_cannot_honour(ctx):
     node.destroy_node()
 
 
+def test_the_real_time_sim_switches_a_fault_at_its_time_even_inside_a_late_tick(ctx, monkeypatch):
+    """A magnet switched on at fault.at acts then, however late the tick: the step is split there."""
+    import copy
+
+    from servo_fts.nodes.driver import DriverNode, _ns
+
+    drv = DriverNode(context=ctx)  # real time, sim; nothing spins it: the steps below are the only ones
+    assert drv.active and drv.is_sim and not drv.lockstep
+    events: list[tuple[float, float]] = []
+    monkeypatch.setattr(drv, "_publish_fault_event", lambda t, requested: events.append((t, requested)))
+    at = drv._now_s() + 0.5
+    change = [Parameter("fault.at", value=at), Parameter("fault.eta", value=1.0)]
+    assert drv.set_parameters_atomically(change).successful
+    plant = copy.deepcopy(drv.backend.plant)  # the same motor, to step by hand
+    new_faults = drv._pending_faults
+    # A tick due 1 ms after the last one comes 4 ms after it, 2.3 ms past fault.at.
+    t_tick = at + 0.0023
+    monkeypatch.setattr(drv, "_now_s", lambda: t_tick)
+    drv._step(2.0, 0.004)
+    assert len(events) == 1 and events[0][0] == pytest.approx(at, abs=1e-9) and events[0][1] == at
+    assert drv.faults == new_faults and drv.fault_changed_at == pytest.approx(at, abs=1e-9)
+    plant.step(2.0, 0.004 - 0.0023)  # 1.7 ms without the magnet, then 2.3 ms with it
+    plant.faults = new_faults
+    plant.step(2.0, 0.0023)
+    assert drv.backend.plant.omega == pytest.approx(plant.omega, rel=1e-12)
+    assert drv._last_stamp == _ns(t_tick)  # the sample is stamped when it was taken
+    drv.destroy_node()
+
+
 def test_an_integer_override_for_a_double_parameter_is_taken_as_the_double(ctx):
     # `-p adftsmc2.kp:=30` or `kp: 30` in a params file arrive as INTEGER; rclpy would refuse the
     # declaration. servo_fts.nodes.params._coerce_override converts them (through rclpy's

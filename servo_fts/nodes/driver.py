@@ -56,8 +56,8 @@ Modes
 
 Faults: fault.* can be changed at runtime; a change is validated as one FaultState and applied at
 the top of the next period, or at `fault.at` (s, on the joint_states stamp time base: sim time
-in lock-step, the driver's ROS clock in real time, where it lands on the tick nearest to it;
-0 = next period; a time in the past, more
+in lock-step, the driver's ROS clock in real time; the real-time sim splits its step there,
+the rig takes the tick nearest to it; 0 = next period; a time in the past, more
 than 3600 s ahead or not finite is refused). fault.sensor_stuck = NaN means not stuck.
 """
 
@@ -479,21 +479,24 @@ class DriverNode(ManagedNode):
                     "the joint_states stamps)")
         return ""
 
-    def _apply_pending(self, t_now: float) -> None:
-        # Lock-step: the first period starting at or after fault.at (exact). Real time: the tick
-        # nearest to it (a tick comes every period, so the change lands within half a period).
-        early = 1e-9 if self.lockstep else 0.5 / self.params["rate_hz"]
-        if self._pending_faults is None or t_now < self._pending_at - early:
-            return
+    def _pending_due(self, t_now: float) -> bool:
+        # Lock-step: the first period starting at or after fault.at (exact). Real time on the rig:
+        # the tick nearest to it (a change can only act at a tick: within half a period when the
+        # loop keeps time). The simulated motor in real time is split at fault.at (_step_real_time).
+        early = 1e-9 if self.lockstep or self.is_sim else 0.5 / self.params["rate_hz"]
+        return self._pending_faults is not None and t_now >= self._pending_at - early
+
+    def _apply_pending(self, t_effect: float) -> None:
+        """Apply the pending fault change; `t_effect` (s, stamp time base) is when it acts, as recorded."""
         with self._lock:
             new, self._pending_faults = self._pending_faults, None
             requested_at = self._pending_at
-        if new != self.faults and self.backend is not None:
+        if new is not None and new != self.faults and self.backend is not None:
             self.backend.set_faults(new)
             self.faults = new
-            self.fault_changed_at = t_now
-            self._publish_fault_event(t_now, requested_at)
-            self.get_logger().info(f"faults changed at t={t_now:.4f} s: {new}")
+            self.fault_changed_at = t_effect
+            self._publish_fault_event(t_effect, requested_at)
+            self.get_logger().info(f"faults changed at t={t_effect:.4f} s: {new}")
 
     def _publish_fault_event(self, t: float, requested_at: float) -> None:
         values = {f: getattr(self.faults, f) for f in FAULT_FIELDS}
@@ -602,15 +605,46 @@ class DriverNode(ManagedNode):
         be = self.backend
         if be is None:
             return
-        self._apply_pending(self._last_sample.t if self.lockstep else self._now_s())
-        sample = be.step(u, dt)
+        if self.lockstep:
+            if self._pending_due(self._last_sample.t):
+                self._apply_pending(self._last_sample.t)
+            sample = be.step(u, dt)
+            if sample.t <= self._last_sample.t:
+                # A rig's failed exchange repeats the last sample's time: a repeated stamp is never
+                # answered (it reads as a re-publication), so the loop would wait for good. Time moves on.
+                sample = replace(sample, t=self._last_sample.t + 1.0 / self.params["rate_hz"])
+            t_stamp = sample.t
+        else:
+            t_stamp = self._now_s()
+            sample = self._step_real_time(be, u, dt, t_stamp)
         self.steps += 1
-        if self.lockstep and sample.t <= self._last_sample.t:
-            # A rig's failed exchange repeats the last sample's time: a repeated stamp is never
-            # answered (it reads as a re-publication), so the loop would wait for good. Time moves on.
-            sample = replace(sample, t=self._last_sample.t + 1.0 / self.params["rate_hz"])
         self._last_sample = sample
-        self._publish(sample)
+        self._publish(sample, t_stamp)
+
+    def _step_real_time(self, be: Backend, u: float, dt: float | None, t_now: float) -> Sample:
+        """One real-time step ending at `t_now` (s, the stamp's clock), fault changes included.
+
+        The simulated motor is split at fault.at when it falls inside the interval that just
+        passed, so a magnet switched on at 1.000 s acts at 1.000 s whenever the tick comes, as on a
+        motor; a late tick only delays the sample that shows it. The rig can only change at a tick.
+        """
+        if not self._pending_due(t_now):
+            return be.step(u, dt)
+        if self.is_sim and dt is not None:
+            start = t_now - dt
+            before = min(dt, max(0.0, self._pending_at - start))
+            if before < 1e-6:  # due when the interval began (after a stall): all of it has the change
+                self._apply_pending(start)
+                return be.step(u, dt)
+            if dt - before < 1e-6:  # due at this tick (the plant's grid is 1 us): the next interval has it
+                sample = be.step(u, dt)
+                self._apply_pending(t_now)
+                return sample
+            be.step(u, before)
+            self._apply_pending(start + before)
+            return be.step(u, dt - before)
+        self._apply_pending(t_now)
+        return be.step(u, dt)
 
     def _lockstep_idle(self) -> None:
         now = time.monotonic()
@@ -618,16 +652,17 @@ class DriverNode(ManagedNode):
         if now - self._last_cmd_wall >= period and now - self._last_pub_wall >= period:
             self._publish(self._last_sample)
 
-    def _publish(self, sample: Sample) -> None:
+    def _publish(self, sample: Sample, t_stamp: float | None = None) -> None:
+        """Publish `sample`, stamped `t_stamp` (s; default: its sim time in lock-step, now in real time)."""
         js = self._js
         st = js.header.stamp
         if self.lockstep:
-            st.sec, st.nanosec = _ns(sample.t)
+            st.sec, st.nanosec = _ns(sample.t if t_stamp is None else t_stamp)
             c = self._clock_msg.clock
             c.sec, c.nanosec = st.sec, st.nanosec
             self.pub_clock.publish(self._clock_msg)
         else:
-            st.sec, st.nanosec = _ns(self._now_s())
+            st.sec, st.nanosec = _ns(self._now_s() if t_stamp is None else t_stamp)
         self._last_stamp = (st.sec, st.nanosec)
         applied = float(sample.applied_voltage) if math.isfinite(sample.applied_voltage) else 0.0
         self._u_countdown -= 1
