@@ -30,7 +30,7 @@ from sensor_msgs.msg import JointState
 
 from servo_fts.core.plant import RPM_PER_RAD_S
 from servo_fts.core.supervisor import Mode
-from servo_fts.nodes.msgs import ERROR, JOINT_NAME, SIGNAL_QOS, stamp
+from servo_fts.nodes.msgs import ERROR, JOINT_NAME, SIGNAL_QOS, signals_dict, stamp
 
 
 def controller(ctx, **params):
@@ -247,6 +247,53 @@ def test_driver_refuses_fault_times_it_cannot_honour(ctx):
                                            Parameter("fault.eta", value=0.5)]).successful
     res = node.set_parameters([Parameter("fault.sensor_stuck", value=1e10)])[0]
     assert not res.successful and "fault.sensor_stuck" in res.reason
+    node.destroy_node()
+
+
+class _Clock:
+    """A node clock the test sets: the controller's sample-age check reads it."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self):
+        from rclpy.time import Time
+
+        return Time(nanoseconds=round(self.t * 1e9))
+
+
+@pytest.mark.parametrize("law", ["smc_sign", "adftsmc2", "pi"])
+def test_after_stale_samples_the_next_step_spans_the_time_since_the_last_stepped_one(ctx, monkeypatch, law):
+    """A stall: samples queue up, arrive in a burst, the old ones are skipped as stale. The first
+    fresh one must be integrated over the time since the last sample the law saw (a gap), not
+    over the 1 ms since the skipped one before it: that x2 would be the whole drop over 1 ms.
+    """
+    from servo_fts.core.faults import FaultState
+
+    node = controller(ctx, controller_type=law, setpoint_rpm=1200.0, max_sample_age=0.05, signals_batch=1)
+    clock = _Clock()
+    monkeypatch.setattr(node, "get_clock", lambda: clock)
+    rows: list[dict] = []
+    monkeypatch.setattr(node.pub_sig, "publish", lambda m: rows.append(signals_dict(m)))
+    f = Feeder(node)
+    for _ in range(1500):  # fresh: each sample 0.3 ms old when it is read
+        clock.t = f.sample.t + 3e-4
+        f.step()
+    u_before, last_stepped = node._last_u, f.sample.t - 1e-3
+    f.be.set_faults(FaultState(eta=1.0))  # the magnet load during a 150 ms stall: the speed drops
+    queued = []
+    for _ in range(150):
+        queued.append(f.msg())
+        f.sample = f.be.step(u_before)
+    clock.t = f.sample.t  # the burst is read now: the first 100 are older than 50 ms
+    n_rows = len(rows)
+    for m in queued:
+        node._on_joint_states(m)
+    assert node.c["stale"] >= 95
+    first = rows[n_rows]  # the first stepped sample after the stall
+    assert first["dt"] == pytest.approx(first["t_sample"] - last_stepped, abs=1e-6) and first["dt"] > 0.09, first
+    assert node._last_u >= u_before - 0.05, (u_before, node._last_u)  # below the set point: not the wrong way
+    assert all(abs(r["x2"]) < 2e4 for r in rows[n_rows:]), max(abs(r["x2"]) for r in rows[n_rows:])
     node.destroy_node()
 
 

@@ -250,7 +250,8 @@ class ControllerNode(ManagedNode):
         self.tripped = False
         self.ambiguous = ""  # why the feedback cannot be attributed to one motor
         self._last_stamp: tuple[int, int] | None = None
-        self._last_t: float | None = None
+        self._last_t: float | None = None  # stamp of the last sample seen
+        self._stepped_t: float | None = None  # ... and of the last one the law was stepped on
         self._last_valid_wall = time.monotonic()
         self._last_u = 0.0
         self._last_eta = math.nan
@@ -303,7 +304,7 @@ class ControllerNode(ManagedNode):
         # A sample seen while inactive was not answered: a lock-step driver's re-publication of it
         # must get its answer (how `experiment --launch` starts a recorded loop at sample 0), with
         # no sample interval from before (a fresh start, as `simulate` makes it).
-        self._last_stamp = self._last_t = None
+        self._last_stamp = self._last_t = self._stepped_t = None
         self._handover = True
         self._pending_rearm = True
         self.tripped = False
@@ -450,12 +451,15 @@ class ControllerNode(ManagedNode):
             self.ages.add(age)
             if age > self.max_age:
                 self.c["stale"] += 1
+                # Seen (a duplicate or an older one is still refused), but not stepped: the next
+                # step spans the time since the last stepped sample, a gap after a stall.
                 self._last_stamp, self._last_t = st, t
                 return
-        dt = None if self._last_t is None else t - self._last_t
+        dt = None if self._stepped_t is None else t - self._stepped_t
         if dt is not None and abs(dt - self.dt) < 1e-9:
             dt = None  # the nominal period (stamps are whole nanoseconds): the exact lock-step path
         self._last_stamp, self._last_t = st, t
+        self._stepped_t = t
         if math.isfinite(y) and not self._plausible(t, y):
             self.c["implausible"] += 1
             y = math.nan
@@ -542,7 +546,7 @@ class ControllerNode(ManagedNode):
     def _restart(self) -> None:
         self._reset("sample time went back: a new driver; controller reset")
         self._ok_y = None
-        self._last_stamp = self._last_t = None
+        self._last_stamp = self._last_t = self._stepped_t = None
 
     def _publish_u(self, u: float) -> None:
         m = self._u_msg
