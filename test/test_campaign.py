@@ -177,3 +177,11 @@ def test_smc_sign_under_an_uncovered_load_stops_at_the_predicted_speed(small_row
     row = cc.index(small_rows)[("retuned", "smc_sign", 1200.0, 1.0)]
     assert row["mean_speed_ss"] == pytest.approx(ceiling, rel=0.03)
     assert math.isinf(cc.smc_sign_ceiling_rpm(PMSParams(), beta, 0.0))
+
+
+def test_the_bang_bang_verdict_uses_the_runs_own_output_limit():
+    from servo_fts.core.campaign import _status
+
+    row = {"diverged": False, "at_limit_pct": 80.0, "band_low": -1.5, "band_high": 1.5, "u_limit": 1.5}
+    assert _status(row) == "bang-bang ±1.5 V"  # a 1.5 V limit, not the PMS's 2.5 V
+    assert _status({**row, "u_limit": 2.5}) == "saturated"

@@ -68,7 +68,7 @@ def _rows_matching_the_thesis() -> list[dict]:
         lo, hi = rep.band
         out.append({"gain_set": "retuned", "law": rep.law, "setpoint": rep.setpoint, "eta": rep.eta,
                     "band_low": lo, "band_high": hi, "settling_time": 0.3, "sse_rpm": 1.0, "mean_speed_ss": 1.0,
-                    "overshoot_pct": 0.0, "diverged": False, "at_limit_pct": 0.0})
+                    "overshoot_pct": 0.0, "diverged": False, "at_limit_pct": 0.0, "u_limit": 2.5})
     return out
 
 

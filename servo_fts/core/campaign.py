@@ -132,7 +132,7 @@ def row_of(spec: RunSpec, result: SimResult | None, error: str = "") -> dict[str
     """One campaign row: the spec, the flags and every Metrics field."""
     row: dict[str, Any] = {"gain_set": spec.gain_set, "law": spec.law, "setpoint": spec.setpoint, "eta": spec.eta}
     if result is None:
-        row.update(diverged=True, at_limit_pct=math.nan, error=error, **_nan_metrics(spec.setpoint))
+        row.update(diverged=True, at_limit_pct=math.nan, u_limit=math.nan, error=error, **_nan_metrics(spec.setpoint))
         return row
     traces_finite = bool(np.all(np.isfinite(result.speed)) and np.all(np.isfinite(result.u)))
     runaway = traces_finite and float(np.max(np.abs(result.speed))) > SPEED_LIMIT_RPM
@@ -140,7 +140,7 @@ def row_of(spec: RunSpec, result: SimResult | None, error: str = "") -> dict[str
     ss = result.t >= result.t[-1] - 0.5
     lim = result.scenario.u_limit
     at_limit = float(np.mean(np.abs(result.u[ss]) >= lim - 1e-9)) * 100.0 if traces_finite else math.nan
-    row.update(diverged=(not traces_finite) or runaway, at_limit_pct=at_limit, error=error, **m)
+    row.update(diverged=(not traces_finite) or runaway, at_limit_pct=at_limit, u_limit=lim, error=error, **m)
     return row
 
 
@@ -212,8 +212,9 @@ def _status(row: dict[str, Any]) -> str:
     """Return a short verdict on a run: diverged, bang-bang at the limits, or fine."""
     if row["diverged"]:
         return "diverged"
-    if row["at_limit_pct"] >= 50.0 and row["band_low"] <= -0.99 * 2.5 and row["band_high"] >= 0.99 * 2.5:
-        return "bang-bang ±2.5 V"
+    lim = row["u_limit"]
+    if row["at_limit_pct"] >= 50.0 and row["band_low"] <= -0.99 * lim and row["band_high"] >= 0.99 * lim:
+        return f"bang-bang ±{lim:g} V"
     if row["at_limit_pct"] >= 50.0:
         return "saturated"
     if not math.isfinite(row["settling_time"]):

@@ -440,7 +440,7 @@ def _campaign_table(rows: list[dict[str, Any]], runs: list[Run], out: Path) -> P
         c = {k: row.get(k, math.nan) for k in row}
         at_limit = float(np.mean(np.abs(run.traces["u"]) >= run.u_limit - 1e-9) * 100)
         c.update(gain_set=run.gain_set, law=run.law, setpoint=float(run.setpoint), eta=float(round(run.eta, 6)),
-                 diverged=False, at_limit_pct=at_limit, error="")
+                 diverged=False, at_limit_pct=at_limit, u_limit=float(run.u_limit), error="")
         crow.append(c)
     parts = []
     for gs in sorted({r.gain_set for r in runs}):
