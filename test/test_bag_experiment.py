@@ -248,6 +248,16 @@ def test_realtime_demo_applies_the_fault_on_time(tmp_path: Path) -> None:
     assert step == run.traces["t"][run.traces["t"] >= t_fault - 1e-9][0]
     assert np.all(run.traces["eta"][run.traces["t"] < t_fault] == 0.0)
     assert metrics_of_run(run)["eta_final"] > 0.4  # the estimate converges toward 0.8
+    # The demo's second step: analyze reports the record as agreeing with the plan, and draws it.
+    ev = subprocess.run(_py("servo_fts.experiments.analyze", str(tmp_path / "rt"), "-o", str(tmp_path / "eval"),
+                            "--sim"), capture_output=True, text=True, timeout=300)
+    assert ev.returncode == 0, ev.stderr[-3000:]
+    import csv
+
+    (row,) = list(csv.DictReader(open(tmp_path / "eval" / "metrics.csv")))
+    assert row["plan_vs_record"] == "agree" and row["mode"] == "realtime", row
+    assert float(row["fault_applied_at"]) == pytest.approx(t_fault, abs=1e-4)
+    assert (tmp_path / "eval" / "figures" / "rt.png").stat().st_size > 10_000  # named after the bag
 
 
 def test_sigkill_of_the_launcher_leaves_no_node_running(tmp_path: Path) -> None:

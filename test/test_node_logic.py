@@ -250,6 +250,21 @@ def test_driver_refuses_fault_times_it_cannot_honour(ctx):
     node.destroy_node()
 
 
+def test_the_real_time_driver_refuses_a_sim_time_or_a_far_fault_time(ctx):
+    from servo_fts.nodes.driver import DriverNode
+
+    node = DriverNode(context=ctx)  # real time: the stamps are the ROS clock (an epoch time)
+    now = node._now_s()
+    for at, words in ((1.0, "in the past"), (now + 7200.0, "ahead"), (math.inf, "finite")):
+        res = node.set_parameters_atomically([Parameter("fault.at", value=at), Parameter("fault.eta", value=0.5)])
+        assert not res.successful and res.reason.startswith("fault.at:") and words in res.reason, (at, res.reason)
+        assert node._pending_faults is None and node.faults.eta == 0.0  # nothing scheduled, nothing applied
+    assert node.set_parameters_atomically([Parameter("fault.at", value=now + 1.0),
+                                           Parameter("fault.eta", value=0.5)]).successful
+    assert node._pending_faults is not None and node._pending_faults.eta == 0.5
+    node.destroy_node()
+
+
 class _Clock:
     """A node clock the test sets: the controller's sample-age check reads it."""
 
