@@ -22,6 +22,7 @@ processes (a second driver, lifecycle services, signals) is tested in test_ros_m
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 import pytest
@@ -265,18 +266,6 @@ def test_the_real_time_driver_refuses_a_sim_time_or_a_far_fault_time(ctx):
     node.destroy_node()
 
 
-class _Clock:
-    """A node clock the test sets: the controller's sample-age check reads it."""
-
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def now(self):
-        from rclpy.time import Time
-
-        return Time(nanoseconds=round(self.t * 1e9))
-
-
 @pytest.mark.parametrize("law", ["smc_sign", "adftsmc2", "pi"])
 def test_after_stale_samples_the_next_step_spans_the_time_since_the_last_stepped_one(ctx, monkeypatch, law):
     """A stall: samples queue up, arrive in a burst, the old ones are skipped as stale. The first
@@ -286,8 +275,8 @@ def test_after_stale_samples_the_next_step_spans_the_time_since_the_last_stepped
     from servo_fts.core.faults import FaultState
 
     node = controller(ctx, controller_type=law, setpoint_rpm=1200.0, max_sample_age=0.05, signals_batch=1)
-    clock = _Clock()
-    monkeypatch.setattr(node, "get_clock", lambda: clock)
+    clock = types.SimpleNamespace(t=0.0)  # the controller's ROS clock, which the sample-age check reads
+    monkeypatch.setattr(node, "_ros_now_s", lambda: clock.t)
     rows: list[dict] = []
     monkeypatch.setattr(node.pub_sig, "publish", lambda m: rows.append(signals_dict(m)))
     f = Feeder(node)

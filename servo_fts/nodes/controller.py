@@ -447,7 +447,7 @@ class ControllerNode(ManagedNode):
                 self.c["out_of_order"] += 1  # two sources, or a late duplicate: never step backwards
                 return
         if not sim and self.max_age > 0.0:
-            age = self.get_clock().now().nanoseconds * 1e-9 - t
+            age = self._ros_now_s() - t
             self.ages.add(age)
             if age > self.max_age:
                 self.c["stale"] += 1
@@ -557,6 +557,10 @@ class ControllerNode(ManagedNode):
 
     def _sim_time(self) -> bool:
         return bool(self.get_parameter("use_sim_time").value)
+
+    def _ros_now_s(self) -> float:
+        """The ROS clock (s) off sim time: the system clock, read without building a Time object at 1 kHz."""
+        return time.time_ns() * 1e-9
 
     def _safe(self, u: float) -> float:
         lim = self.config.core.u_limit

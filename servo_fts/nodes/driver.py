@@ -508,7 +508,9 @@ class DriverNode(ManagedNode):
 
     # -- the loop -------------------------------------------------------------------------------
     def _now_s(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
+        """The ROS clock (s): the system clock unless sim time is active, read without a Time object."""
+        clock = self.get_clock()
+        return clock.now().nanoseconds * 1e-9 if clock.ros_time_is_active else time.time_ns() * 1e-9
 
     def _on_command(self, msg: JointState, received_ns: int = 0) -> None:
         """Check one voltage_command and keep it as the voltage to apply (`received_ns`: DDS arrival, 0 = unknown)."""
