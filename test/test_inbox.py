@@ -114,6 +114,14 @@ def test_the_real_time_driver_takes_its_commands_at_the_tick(ctx):
     drv._tick()
     assert drv._u == 0.25 and drv.commands == 5, drv.commands
     assert drv._last_sample.applied_voltage == pytest.approx(0.25)
+    # The commands' sample ages (their round trip) are on /diagnostics, per window.
+    sent: list = []
+    drv.pub_diag.publish = sent.append
+    drv._publish_diagnostics(periodic=True)
+    (loop,) = [st for st in sent[-1].status if st.name == "servo_fts: driver loop"]
+    values = {kv.key: kv.value for kv in loop.values}
+    assert 0.0 <= float(values["command_age_ms_median"]) <= float(values["command_age_ms_max"]) < 1000.0, values
+    assert values["command_age_over_limit"] == "0"
     talker.destroy_node()
     drv.destroy_node()
 

@@ -82,7 +82,7 @@ from std_srvs.srv import Trigger
 from servo_fts.backends import Backend, Sample, SimBackend
 from servo_fts.core.faults import FaultState
 from servo_fts.core.plant import PMSParams, SensorParams
-from servo_fts.core.timing import LoopTiming, TimingParams
+from servo_fts.core.timing import AgeStats, LoopTiming, TimingParams
 from servo_fts.nodes import msgs
 from servo_fts.nodes.inbox import Inbox
 from servo_fts.nodes.params import ManagedNode, declare, declare_dataclass, descriptor, field_descriptors
@@ -259,6 +259,10 @@ class DriverNode(ManagedNode):
         self._loop_timer = None
         self._idle_timer = None
         self.timing = LoopTiming(self.timing_params)
+        # Real time: how old each command's sample is when the command arrives (the loop's round
+        # trip), per diagnostics window; over command_timeout it is stale and not applied.
+        self.command_ages = AgeStats(float(v["command_timeout"]))
+        self._command_age_summary = {f"command_{k}": x for k, x in self.command_ages.window().items()}
 
         # One message of each kind, reused: rclpy serializes at publish(), so only the data fields change.
         self._js = JointState()
@@ -533,6 +537,7 @@ class DriverNode(ManagedNode):
             self._last_stamp = (-1, -1)  # answered: a second answer is extra
         else:
             age = self._now_s() - (st[0] + st[1] * 1e-9)
+            self.command_ages.add(age)
             if age > self.params["command_timeout"]:
                 self.stale_commands += 1  # computed from a sample too old to act on
                 return
@@ -736,10 +741,12 @@ class DriverNode(ManagedNode):
             if link.get("state") != "up" and level != msgs.ERROR:
                 level, message = msgs.ERROR, f"serial link {link.get('state')}: {link.get('last_error', '')}"
         statuses = [msgs.status("servo_fts: driver", level, message, values, self.hardware_id)]
+        if periodic:
+            self._command_age_summary = {f"command_{k}": x for k, x in self.command_ages.window().items()}
         if not self.lockstep and self._loop_timer is not None:
             t_level, t_message = self.timing.health(now)
             statuses.append(msgs.status("servo_fts: driver loop", t_level, t_message, {
-                **self.timing.values(), "tolerance": self.timing_params.rate_tolerance,
+                **self.timing.values(), **self._command_age_summary, "tolerance": self.timing_params.rate_tolerance,
                 "min_rate_fraction": self.timing_params.min_rate_fraction,
                 "overrun_s": self.timing_params.overrun_s}, self.hardware_id))
         stamp = msgs.stamp(s.t) if self.lockstep else self.get_clock().now().to_msg()
