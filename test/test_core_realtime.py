@@ -24,7 +24,7 @@ import pytest
 from servo_fts.backends import SimBackend
 from servo_fts.core.controller import ControllerConfig, SpeedController
 from servo_fts.core.faults import FaultState
-from servo_fts.core.gainsets import load_gain_set
+from servo_fts.core.gainsets import GAIN_SETS, load_gain_set
 from servo_fts.core.laws import LAW_NAMES
 from servo_fts.core.plant import RPM_PER_RAD_S, PMSParams, PMSPlant, SpeedSensor, discretize
 from servo_fts.core.supervisor import (
@@ -165,6 +165,93 @@ def test_gains_that_would_hurt_are_refused(law, change, words):
     gains = load_gain_set("thesis")[law] if change is None else replace(RETUNED[law], **change)
     reason = check_gains(law, gains, PMSParams(), 1000.0, 2.5)
     assert words in reason and "\n" not in reason
+
+
+# The bounds of docs/ros.md ("Gains that cannot hurt"), one gain at a time from the shipped set, at
+# 1 kHz, u_limit 2.5 V, 1200 rpm: (law, gain, a value beyond the bound, one inside it, the verdict).
+# Each pair sits about 15 % either side of the bound measured by bisection (the table's number).
+BOUNDS = [
+    ("smc_sign", "beta", 6.6e6, 5.0e6, "bang-bang"),  # beta/g < u_limit - 1.09 V: bound 5.76e6
+    ("smc_sign", "beta", 3.8e5, 5.1e5, "reversal"),  # beta/g > 0.11 V for the eta = 1 load: 4.43e5
+    ("smc_sign", "lam", 1700.0, 1250.0, "not within 5 %"),  # 1459 1/s
+    ("smc_sat", "beta", 1.52e7, 1.15e7, "bang-bang"),  # beta/(g delta) < 3.3e-3 V s/rpm: 1.32e7
+    ("smc_sat", "beta", 3.8e5, 5.1e5, "reversal"),  # 4.46e5
+    ("smc_sat", "delta", 6.9e4, 5.2e4, "reversal"),  # boundary layer: 5.98e4 rpm/s
+    ("sta", "k1", 0.073, 0.055, "bang-bang"),  # 0.0633
+    ("sta", "alpha", 310.0, 230.0, "bang-bang"),  # 269 V/s
+    ("pid_sosmc", "beta", 6.6e6, 5.0e6, "bang-bang"),  # 5.79e6
+    ("pid_sosmc", "beta", 1.4e5, 1.9e5, "reversal"),  # 1.62e5
+    ("pid_sosmc", "kd", 8.9e-4, 1.2e-3, "not within 5 %"),  # u_eq ~ 1/kd: 1.03e-3
+    ("adftsmc1", "p1", 0.0, 68.0, "wrong-way"),  # no linear reaching: 58.2 1/s
+    ("adftsmc1", "p1", 1.52e4, 1.15e4, "bang-bang"),  # 1.32e4 1/s
+    ("adftsmc1", "p2", 6.6e6, 4.9e6, "bang-bang"),  # p2/g < 1.42 V: 5.71e6
+    ("adftsmc2", "p1", 0.0, 12.5, "wrong-way"),  # the runaway of issue 8: 10.7 1/s
+    ("adftsmc2", "kd", 10.2, 7.7, "wrong-way"),  # 8.85 (with H = 1e4 rpm/V)
+    ("adftsmc2", "kp", 4500.0, 3400.0, "bang-bang"),  # 3919 1/s
+    ("adftsmc2", "ki", 2.75e4, 2.05e4, "bang-bang"),  # 2.38e4 1/s^2
+    ("pi", "kp", 0.37, 0.28, "bang-bang"),  # 0.324 V/rpm
+    ("pi", "ki", 0.98, 0.6, "bang-bang"),  # 0.71 V/(rpm s) (0.79-0.85 pass again: a limit-cycle window)
+    # Too slow: off the set point at 1.3-1.5 s.
+    ("smc_sign", "lam", 1.9, 2.6, "not within 5 %"),  # 2.20 1/s
+    ("sta", "lam", 1.9, 2.6, "not within 5 %"),  # 2.27 1/s
+    ("sta", "alpha", 0.65, 0.9, "not within 5 %"),  # 0.77 V/s
+    ("adftsmc1", "T", 1.8, 2.5, "not within 5 %"),  # 2.14 1/s
+    ("pi", "ki", 0.0026, 0.0036, "not within 5 %"),  # 0.0031 V/(rpm s)
+]
+
+
+def test_every_law_has_a_bound_tested():
+    assert sorted({b[0] for b in BOUNDS}) == sorted(LAW_NAMES)
+
+
+@pytest.mark.parametrize(("law", "gain", "beyond", "inside", "words"), BOUNDS,
+                         ids=[f"{b[0]}.{b[1]}={b[2]:g}" for b in BOUNDS])
+def test_a_gain_beyond_its_bound_is_refused_naming_it_and_one_inside_is_accepted(law, gain, beyond, inside, words):
+    plant = PMSParams()
+    reason = check_gains(law, replace(RETUNED[law], **{gain: beyond}), plant, 1000.0, 2.5)
+    assert words in reason and "\n" not in reason, reason
+    # Named: the gain, its value, and that the shipped value passes.
+    assert f"caused by {gain} = {beyond:g} (the shipped {getattr(RETUNED[law], gain):g} passes)" in reason, reason
+    assert check_gains(law, replace(RETUNED[law], **{gain: inside}), plant, 1000.0, 2.5) == ""
+
+
+def test_a_refusal_names_each_culprit_or_says_no_single_gain_is_one():
+    g = replace(RETUNED["pi"], kp=0.37, ki=0.98)  # each alone refused: neither back alone passes
+    reason = check_gains("pi", g, PMSParams(), 1000.0, 2.5)
+    assert "no one gain alone: 2 differ from the shipped set (kp, ki)" in reason, reason
+    g = replace(RETUNED["adftsmc2"], p1=0.0, kp=100.0)  # kp = 100 is harmless: only p1 is named
+    reason = check_gains("adftsmc2", g, PMSParams(), 1000.0, 2.5)
+    assert "caused by p1 = 0 (" in reason and "kp" not in reason, reason
+    # Against an explicit reference (e.g. the gains in force before a change).
+    ref = replace(RETUNED["adftsmc2"], kp=100.0)
+    reason = check_gains("adftsmc2", g, PMSParams(), 1000.0, 2.5, reference=ref)
+    assert "caused by p1 = 0 (the reference 250 passes)" in reason, reason
+
+
+@pytest.mark.parametrize(("law", "gain"), [("smc_sign", "lam"), ("smc_sat", "lam"), ("sta", "lam"),
+                                           ("pid_sosmc", "kd"), ("adftsmc1", "T"), ("adftsmc2", "kd")])
+@pytest.mark.parametrize("value", [0.0, -20.0])
+def test_a_zero_or_negative_surface_slope_never_reaches_the_check(law, gain, value):
+    from servo_fts.core.laws import make_gains
+
+    with pytest.raises(ValueError, match=rf"^{law}\.{gain}: "):
+        make_gains(law, {gain: value}, base=RETUNED[law])
+
+
+# What docs/ros.md and docs/gains.md say of the printed set at 1 kHz: refused for these laws only.
+SHIPPED_REFUSED = {"retuned": set(), "thesis": {"sta", "adftsmc1", "adftsmc2"}}
+
+
+@pytest.mark.parametrize("name", GAIN_SETS)
+def test_the_shipped_gain_sets_in_config_pass_the_check_at_the_shipped_rate(name):
+    from servo_fts.core.gainsets import gain_set_path, read_yaml
+
+    gains = load_gain_set(name)
+    assert gain_set_path(name).parent.name == "config"
+    rate = float(read_yaml(gain_set_path("retuned").parent / "driver.yaml", "driver.yaml")
+                 ["driver"]["ros__parameters"]["rate_hz"])
+    refused = {law: why for law in LAW_NAMES if (why := check_gains(law, gains[law], PMSParams(), rate, 2.5))}
+    assert set(refused) == SHIPPED_REFUSED[name], refused
 
 
 def test_loop_timing_counts_late_and_missed_periods_and_grades_the_rate():

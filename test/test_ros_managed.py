@@ -32,7 +32,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from lifecycle_msgs.msg import Transition
 from ros_harness import ROOT, RosHarness, level, ros_env, statuses, values
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 
 from servo_fts.hw.emulator import BridgeEmulator, EmulatorConfig
@@ -190,51 +190,101 @@ def _started(h, exe, params=None):
     return h.start(exe, params or {}, installed=True)
 
 
+def _assert_clean_exit(rc, out, what):
+    assert rc == 0, (what, rc, out[-2000:])
+    assert "Traceback" not in out and "context is invalid" not in out, (what, out[-2000:])
+
+
 @pytest.mark.parametrize(("how", "sig", "times"), [
     ("installed", signal.SIGINT, 1), ("installed", signal.SIGTERM, 1),
-    ("launch", signal.SIGINT, 2),  # ros2 launch forwards a second SIGINT
+    # `ros2 launch` forwards a second SIGINT to its children. ros2launch is not installable here
+    # (no launch_ros in this environment): the double SIGINT is its stand-in.
+    ("launch", signal.SIGINT, 2),
 ])
 def test_signals_stop_cleanly_with_0v_first(tmp_path, how, sig, times):
     with RosHarness(tmp_path) as h:
         drv = _started(h, "driver", {"timing.min_rate_fraction": 0.05})
         ctrl = _started(h, "controller", {"controller_type": "pi", "setpoint_rpm": 800.0})
+        eta = _started(h, "eta_monitor")
         applied = h.client.subscribe("/applied_voltage", Float64, SIGNAL_QOS, transform=lambda m: m.data)
         cmd = h.client.subscribe("/voltage_command", JointState, transform=lambda m: m.effort[0])
-        h.client.wait_for(lambda: len(applied) > 50 and len(cmd) > 50 and abs(applied.last() or 0.0) > 0.1, 60,
-                          "running", procs=[drv, ctrl])
-        for proc, rec in ((ctrl, cmd), (drv, applied)):
+        fault = h.client.subscribe("/fault_detected", Bool, transform=lambda m: m.data)
+        h.client.wait_for(lambda: len(applied) > 50 and len(cmd) > 50 and abs(applied.last() or 0.0) > 0.1
+                          and len(fault) > 5, 60, "running", procs=[drv, ctrl, eta])
+        # The controller first, while it still commands a voltage: its last word must be 0 V.
+        assert abs(cmd.last()) > 0.1, cmd.messages()[-5:]
+        for proc, rec in ((ctrl, cmd), (drv, applied), (eta, None)):
             for _ in range(times):
                 proc.kill(sig)
                 time.sleep(0.05)
             rc = proc.proc.wait(20)
-            out = proc.output()
-            assert rc == 0, out[-2000:]
-            assert "Traceback" not in out and "context is invalid" not in out, out[-2000:]
+            _assert_clean_exit(rc, proc.output(), proc.cmd)
             time.sleep(0.3)
-            assert rec.last() == 0.0, (proc.cmd, rec.messages()[-5:])
+            if rec is not None:
+                assert rec.last() == 0.0, (proc.cmd, rec.messages()[-5:])
 
 
-def test_background_job_and_bringup_stop_on_sigint(tmp_path):
-    """A background job of a non-interactive shell starts with SIGINT ignored: it must still stop."""
+JOB = ("driver", "controller", "eta_monitor")
+JOB_PARAMS = {"driver": ["-p", "timing.min_rate_fraction:=0.05"],
+              "controller": ["-p", "controller_type:=pi", "-p", "setpoint_rpm:=800.0"], "eta_monitor": []}
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_background_jobs_stop_cleanly_with_0v_first(tmp_path, sig):
+    """Background jobs of a non-interactive shell start with SIGINT ignored: each must still stop, 0 V first."""
+    lines = []
+    for exe in JOB:
+        lines.append(f"{sys.executable} -m servo_fts.nodes.{exe} --ros-args {' '.join(JOB_PARAMS[exe])} "
+                     f"> {tmp_path}/{exe}.log 2>&1 & echo $! > {tmp_path}/{exe}.pid")
+    lines.append(f"for n in {' '.join(JOB)}; do wait $(cat {tmp_path}/$n.pid); echo $? > {tmp_path}/$n.rc; done")
     script = tmp_path / "job.sh"
-    script.write_text(f"{sys.executable} -m servo_fts.nodes.driver & echo $! > {tmp_path}/pid; wait $!; "
-                      f"echo rc=$? > {tmp_path}/rc\n")
+    script.write_text("\n".join(lines) + "\n")
     with RosHarness(tmp_path) as h:
         job = subprocess.Popen(["bash", str(script)], env=ros_env(h.domain), cwd=ROOT,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        try:
+            applied = h.client.subscribe("/applied_voltage", Float64, SIGNAL_QOS, transform=lambda m: m.data)
+            cmd = h.client.subscribe("/voltage_command", JointState, transform=lambda m: m.effort[0])
+            fault = h.client.subscribe("/fault_detected", Bool, transform=lambda m: m.data)
+            h.client.wait_for(lambda: all((tmp_path / f"{n}.pid").exists() for n in JOB) and len(applied) > 20
+                              and abs(applied.last() or 0.0) > 0.1 and len(cmd) > 50 and len(fault) > 5, 60,
+                              "the jobs running")
+            # The driver first, while the controller still drives it: its last applied voltage must be 0 V.
+            for exe, rec in (("driver", applied), ("controller", cmd), ("eta_monitor", None)):
+                before = rec.last() if rec is not None else None
+                os.kill(int((tmp_path / f"{exe}.pid").read_text()), sig)
+                h.client.wait_for(lambda exe=exe: (tmp_path / f"{exe}.rc").exists(), 30, f"{exe} to exit")
+                time.sleep(0.3)
+                rc = int((tmp_path / f"{exe}.rc").read_text())
+                _assert_clean_exit(rc, (tmp_path / f"{exe}.log").read_text(errors="replace"), exe)
+                if exe == "driver":
+                    assert abs(before) > 0.1, "the driver was not applying a voltage: nothing to stop"
+                if rec is not None:
+                    assert rec.last() == 0.0, (exe, rec.messages()[-5:])
+            job.wait(20)
+        finally:
+            if job.poll() is None:
+                os.killpg(job.pid, signal.SIGKILL)
+                job.wait(5)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_bringup_stops_cleanly_with_0v_first(tmp_path, sig):
+    with RosHarness(tmp_path) as h:
         applied = h.client.subscribe("/applied_voltage", Float64, SIGNAL_QOS, transform=lambda m: m.data)
-        h.client.wait_for(lambda: (tmp_path / "pid").exists() and len(applied) > 20, 60, "driver job running")
-        pid = int((tmp_path / "pid").read_text())
-        os.kill(pid, signal.SIGINT)
-        job.wait(30)
-        assert (tmp_path / "rc").read_text().strip() == "rc=0", job.stderr.read()
-        assert "Traceback" not in job.stderr.read()
-        bring = h.start("bringup", {"controller:setpoint_rpm": 500.0}, installed=True)
-        n = len(applied)
-        h.client.wait_for(lambda: len(applied) > n + 20, 60, "bringup running", procs=[bring])
-        bring.kill(signal.SIGINT)
-        assert bring.proc.wait(20) == 0, bring.output()[-2000:]
-        assert "Traceback" not in bring.output()
+        cmd = h.client.subscribe("/voltage_command", JointState, transform=lambda m: m.effort[0])
+        fault = h.client.subscribe("/fault_detected", Bool, transform=lambda m: m.data)
+        bring = h.start("bringup", {"controller:setpoint_rpm": 500.0, "driver:timing.min_rate_fraction": 0.05},
+                        installed=True)
+        h.client.wait_for(lambda: len(applied) > 20 and abs(applied.last() or 0.0) > 0.1 and len(cmd) > 50
+                          and abs(cmd.last() or 0.0) > 0.1 and len(fault) > 5, 60, "bringup running",
+                          procs=[bring])
+        bring.kill(sig)
+        _assert_clean_exit(bring.proc.wait(20), bring.output(), "bringup")
+        time.sleep(0.3)
+        # One process: the driver stops first (0 V applied), then the controller commands 0 V.
+        assert applied.last() == 0.0, applied.messages()[-5:]
+        assert cmd.last() == 0.0, cmd.messages()[-5:]
 
 
 def test_a_second_driver_makes_the_feedback_ambiguous(tmp_path):

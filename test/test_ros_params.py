@@ -177,6 +177,91 @@ def test_thesis_gains_are_refused_at_1khz(tmp_path):
     assert len([ln for ln in err.splitlines() if ln.startswith("error:")]) == 1
 
 
+# -- what `ros2 param set` / `ros2 param load` deliver: doubles as the strings the CLI produces ------------
+def _in_process(ctx, which):
+    """Build the node in the test process, as `controller()` in test_node_logic does (nothing spins it)."""
+    from rclpy.parameter import Parameter
+
+    if which == "controller":
+        from servo_fts.nodes.controller import ControllerNode
+
+        return ControllerNode(context=ctx, parameter_overrides=[Parameter("max_sample_age", value=0.0),
+                                                                Parameter("setpoint_rpm", value=1000.0)])
+    from servo_fts.nodes.driver import DriverNode
+
+    return DriverNode(context=ctx)
+
+
+def _writable_doubles(node):
+    from servo_fts.nodes.runtime import passes_through
+
+    out = []
+    for name in sorted(node._parameters):
+        d = node.describe_parameter(name)
+        if not passes_through(name) and d.type == ParameterType.PARAMETER_DOUBLE and not d.read_only:
+            out.append(name)
+    return out
+
+
+def _cli_strings(value: float) -> list[str]:
+    """Return a double as the CLI hands it over when YAML reads it as a string: repr, %g, PyYAML's form."""
+    import yaml
+
+    return sorted({repr(value), f"{value:g}", yaml.safe_dump(value).splitlines()[0]})
+
+
+@pytest.mark.parametrize("which", ["controller", "driver"])
+def test_every_writable_double_is_accepted_as_the_string_the_cli_delivers(ctx, which):
+    """`ros2 param set /controller adftsmc2.Y 1e-9` and `ros2 param load` of a dump give STRING "1e-09": same value."""
+    from rclpy.parameter import Parameter
+
+    node = _in_process(ctx, which)
+    try:
+        names = [n for n in _writable_doubles(node) if math.isfinite(node.get_parameter(n).value)]
+        assert len(names) >= (40 if which == "controller" else 6), names
+        refused = []
+        for name in names:
+            value = node.get_parameter(name).value
+            for text in _cli_strings(value):
+                res = node.set_parameters([Parameter(name, Parameter.Type.STRING, text)])[0]
+                got = node.get_parameter(name).value
+                if not (res.successful and isinstance(got, float) and got == float(text) == value):
+                    refused.append((name, text, res.reason, got))
+        assert not refused, refused
+        # The tiny gains in the forms the issue met (the printed Y = 7e-7, the retuned 1e-9).
+        for name in [n for n in names if n.endswith(".Y")]:
+            for text in ("7e-07", "1e-09", "1.0e-09", "7E-7"):
+                res = node.set_parameters([Parameter(name, Parameter.Type.STRING, text)])[0]
+                assert res.successful and node.get_parameter(name).value == float(text), (name, text, res.reason)
+        # A whole dump loaded back as strings, atomically (every value the one it was).
+        before = {n: node.get_parameter(n).value for n in names}
+        res = node.set_parameters_atomically([Parameter(n, Parameter.Type.STRING, repr(v)) for n, v in before.items()])
+        assert res.successful, res.reason
+        assert {n: node.get_parameter(n).value for n in names} == before
+        # Not a number is still refused by type, naming the parameter.
+        res = node.set_parameters([Parameter(names[0], Parameter.Type.STRING, "1e-9x")])[0]
+        assert not res.successful and res.reason.startswith(names[0]), res.reason
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.xfail(strict=True, reason="servo_fts/nodes/params.py _numeric_strings takes only [0-9+-.eE]: "
+                   "`ros2 param set /driver fault.sensor_stuck nan` (YAML reads nan as a string) is refused by type")
+def test_a_nan_double_is_accepted_as_the_string_nan(ctx):
+    from rclpy.parameter import Parameter
+
+    node = _in_process(ctx, "driver")
+    try:
+        nan_params = [n for n in _writable_doubles(node) if math.isnan(node.get_parameter(n).value)]
+        assert nan_params == ["fault.sensor_stuck"]
+        assert node.set_parameters([Parameter("fault.sensor_stuck", value=100.0)])[0].successful
+        res = node.set_parameters([Parameter("fault.sensor_stuck", Parameter.Type.STRING, repr(math.nan))])[0]
+        assert res.successful, res.reason
+        assert math.isnan(node.get_parameter("fault.sensor_stuck").value)
+    finally:
+        node.destroy_node()
+
+
 def test_make_backend_factory_without_ros():
     from servo_fts.backends import SimBackend
     from servo_fts.nodes.driver import make_backend

@@ -19,7 +19,9 @@ What must hold (docs/ros.md, "Real time under load"), judged on a recording read
 and on sample stamps: the speed stays within BAND of the set point, or every excursion is named
 by an ERROR on /diagnostics and ends back in the band or at 0 V -- never a reversal, never a speed
 outside the band while every diagnostic says OK. The driver's diagnostics report the achieved
-loop rate throughout. bench/bench_realtime.py runs the same longer and reports late periods.
+loop rate throughout, and it agrees within RATE_TOLERANCE with the rate of the recorded sample
+stamps. No fault is injected: eta_monitor must raise no fault alarm (`fault_detected` never true,
+its `detections` count 0). bench/bench_realtime.py runs the same longer and reports late periods.
 """
 
 from __future__ import annotations
@@ -49,6 +51,9 @@ SETTLE_S = 1.5  # s after the first sample before the band applies
 RUN_S = 8.0  # s of loaded running per law
 COVER_S = 2.0  # s: an ERROR this close to an excursion (4 diagnostics periods) is the one that covers it
 CATCH_S = 3.0  # s from the unstable law's start to the ERROR naming the loss of control (docs/ros.md)
+RATE_TOLERANCE = 0.1  # the driver's reported rate vs. the rate of the recorded stamps
+DRIVER_LOOP = "servo_fts: driver loop"
+ETA_MONITOR = "servo_fts: eta_monitor"
 
 
 def busy_cores(n: int = 2) -> list[subprocess.Popen]:
@@ -71,31 +76,79 @@ class Run:
     applied: np.ndarray  # V, effort[0] of joint_states
     errors: list[tuple[float, str, str]]  # (stamp, status name, message) of every ERROR status
     driver_rates: list[float]  # rate_hz_achieved of every `servo_fts: driver loop` status
+    # (stamp, rate_hz_achieved, window_s) of each `servo_fts: driver loop` status, in order
+    driver_windows: list[tuple[float, float, float]]
+    alarms: list[float]  # log times (s) of every fault_detected = true
+    fault_msgs: int  # fault_detected messages recorded
+    detections: list[int]  # the `detections` count of every eta_monitor status
 
 
 def read_run(bag: Path) -> Run:
     from bag_check import deserialize
     from rosbags.highlevel import AnyReader
 
-    t, w, u, errors, rates = [], [], [], [], []
+    t, w, u, errors, rates, windows, alarms, detections = [], [], [], [], [], [], [], []
+    fault_msgs = 0
     with AnyReader([bag]) as ar:
-        for conn, _, raw in ar.messages():
+        for conn, t_log, raw in ar.messages():
             if conn.topic == "/joint_states":
                 m = deserialize(bytes(raw), conn.msgtype)
                 t.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
                 w.append(m.velocity[0] * RPM_PER_RAD_S)
                 u.append(m.effort[0])
+            elif conn.topic == "/fault_detected":
+                fault_msgs += 1
+                if deserialize(bytes(raw), conn.msgtype).data:
+                    alarms.append(t_log * 1e-9)
             elif conn.topic == "/diagnostics":
                 m = deserialize(bytes(raw), conn.msgtype)
                 ts = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
                 for st in m.status:
                     if st.level == ERROR:
                         errors.append((ts, st.name, st.message))
-                    if st.name == "servo_fts: driver loop":
-                        kv = {k.key: k.value for k in st.values}
+                    kv = {k.key: k.value for k in st.values}
+                    if st.name == DRIVER_LOOP:
                         rates.append(float(kv["rate_hz_achieved"]))
+                        windows.append((ts, float(kv["rate_hz_achieved"]), float(kv["window_s"])))
+                    elif st.name == ETA_MONITOR:
+                        detections.append(int(kv["detections"]))
     order = np.argsort(t, kind="stable")
-    return Run(np.asarray(t)[order], np.asarray(w)[order], np.asarray(u)[order], errors, rates)
+    return Run(np.asarray(t)[order], np.asarray(w)[order], np.asarray(u)[order], errors, rates, windows, alarms,
+               fault_msgs, detections)
+
+
+def rate_check(run: Run) -> tuple[float, float]:
+    """(rate the driver reported, rate of the recorded stamps) over the same span, in Hz.
+
+    Each periodic `driver loop` status closes a window of window_s ending at its stamp (the
+    driver's clock, the one its joint_states stamps are on); a status published between two
+    (an ERROR said at once) repeats the last window and is skipped. The windows that lie within
+    the recording are contiguous: the reported rate is their periods over their length, the
+    measured one the samples stamped in that span over its length.
+    """
+    wins: list[tuple[float, float, float]] = []
+    for ts, rate, length in run.driver_windows:
+        if wins and (rate, length) == wins[-1][1:]:
+            continue  # the same window said again
+        wins.append((ts, rate, length))
+    inside = [x for x in wins if x[0] - x[2] >= run.t[0] and x[0] <= run.t[-1]]
+    assert len(inside) >= 4, f"only {len(inside)} driver loop windows within the recording: {wins}"
+    a, b = inside[0][0] - inside[0][2], inside[-1][0]
+    reported = sum(rate * length for _, rate, length in inside) / sum(length for *_, length in inside)
+    measured = np.count_nonzero((run.t > a) & (run.t <= b)) / (b - a)
+    return reported, float(measured)
+
+
+def judge_honesty(run: Run) -> str:
+    """No fault alarm (no fault is injected); the reported loop rate is the rate the stamps show."""
+    assert run.fault_msgs > 100, f"only {run.fault_msgs} fault_detected messages recorded"
+    assert not run.alarms, (f"eta_monitor raised a fault alarm with no fault injected, {len(run.alarms)} "
+                            f"fault_detected = true from {run.alarms[0] - run.t[0]:.2f} s")
+    assert run.detections and max(run.detections) == 0, f"eta_monitor counted detections: {sorted(set(run.detections))}"
+    reported, measured = rate_check(run)
+    assert abs(reported - measured) <= RATE_TOLERANCE * measured, (
+        f"the driver reported {reported:.0f} Hz, its recorded stamps show {measured:.0f} Hz")
+    return f"driver reported {reported:.0f} Hz, stamps {measured:.0f} Hz; no fault alarm"
 
 
 def episodes(t: np.ndarray, out: np.ndarray, merge_s: float = 0.5) -> list[tuple[float, float]]:
@@ -147,7 +200,8 @@ def run_loaded(tmp_path, law: str, disturb: str) -> str:
         # The recording the run is judged on, by the package's recorder below the loop: an in-process
         # subscriber beside two busy cores got a few hundred of 10,000 samples, up to 1.8 s late.
         rec = NodeProcess(raised([*h.command("record"), "-o", str(bag), "--duration", str(RUN_S), "--no-params",
-                                  "--topics", "joint_states", "diagnostics", "--wait-for", "joint_states"], 30),
+                                  "--topics", "joint_states", "diagnostics", "fault_detected", "--wait-for",
+                                  "joint_states"], 30),
                           h.env, tmp_path / "record.log")
         h.procs.append(rec)
         h.client.wait_for(lambda: "record: recording" in rec.output(), 60, "the recorder", procs=[rec, *procs])
@@ -172,7 +226,8 @@ def run_loaded(tmp_path, law: str, disturb: str) -> str:
         run = read_run(bag)
         assert run.driver_rates, "no driver loop status recorded"
         verdict = judge(run)
-        print(f"{law} under {disturb}: {verdict}; driver loop {min(run.driver_rates):.0f}-"
+        honest = judge_honesty(run)
+        print(f"{law} under {disturb}: {verdict}; {honest}; driver loop {min(run.driver_rates):.0f}-"
               f"{max(run.driver_rates):.0f} Hz; {run.t.size} samples in {run.t[-1] - run.t[0]:.1f} s")
         return verdict
 

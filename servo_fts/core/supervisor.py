@@ -232,7 +232,8 @@ class SupervisedController:
 
 
 def check_gains(law: str, gains: Any, plant: PMSParams, rate_hz: float, u_limit: float,
-                setpoint_rpm: float = 1200.0, params: SupervisorParams | None = None) -> str:
+                setpoint_rpm: float = 1200.0, params: SupervisorParams | None = None,
+                reference: Any | None = None) -> str:
     """'' when `gains` hold the nominal plant at the configured rate, else why not (one line).
 
     The check every gain change passes before it reaches a motor: a run of the nominal model
@@ -243,7 +244,58 @@ def check_gains(law: str, gains: Any, plant: PMSParams, rate_hz: float, u_limit:
     1.3-1.5 s, or a steady state that sits at the input limit more than 20 % of the time
     (bang-bang switching the rig would feel). Under the load only loss of control counts: the
     traditional SMC's known offset beyond beta/g (docs/campaign.md) is the law, not a fault.
+
+    A refusal names the gain that causes it: each gain that differs from `reference` (default:
+    the law's shipped gains, config/gains_retuned.yaml) whose reference value alone makes the run
+    pass (docs/ros.md, "Gains that cannot hurt", has the bound of each).
     """
+    why = _nominal_run(law, gains, plant, rate_hz, u_limit, setpoint_rpm, params)
+    if not why:
+        return ""
+    return f"{why}; {_culprits(law, gains, plant, rate_hz, u_limit, setpoint_rpm, params, reference)}"
+
+
+def _shipped_gains(law: str) -> Any | None:
+    from servo_fts.core.gainsets import load_gain_set
+
+    try:
+        return load_gain_set("retuned")[law]
+    except (FileNotFoundError, ValueError, KeyError):
+        return None
+
+
+def _culprits(law: str, gains: Any, plant: PMSParams, rate_hz: float, u_limit: float, setpoint_rpm: float,
+              params: SupervisorParams | None, reference: Any | None) -> str:
+    """Name the gains of `gains` that alone, set back to `reference`, make the nominal run pass."""
+    from dataclasses import fields, replace
+
+    label = "reference" if reference is not None else "shipped"
+    ref = reference if reference is not None else _shipped_gains(law)
+    if ref is None or type(ref) is not type(gains):
+        return f"no {label} {law} gains to compare with"
+    changed = [f.name for f in fields(gains) if getattr(gains, f.name) != getattr(ref, f.name)]
+    if not changed:
+        return f"the {label} {law} gains at {rate_hz:g} Hz, u_limit {u_limit:g} V"
+    named = []
+    for name in changed:
+        try:
+            back = replace(gains, **{name: getattr(ref, name)})
+        except ValueError:
+            continue
+        if not _nominal_run(law, back, plant, rate_hz, u_limit, setpoint_rpm, params):
+            named.append(f"{name} = {_short(getattr(gains, name))} (the {label} {_short(getattr(ref, name))} passes)")
+    if named:
+        return "caused by " + ", ".join(named)
+    return f"no one gain alone: {len(changed)} differ from the {label} set ({', '.join(changed)})"
+
+
+def _short(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else repr(value)
+
+
+def _nominal_run(law: str, gains: Any, plant: PMSParams, rate_hz: float, u_limit: float, setpoint_rpm: float,
+                 params: SupervisorParams | None) -> str:
+    """Run the model run of `check_gains`, naming no gain: '' or the verdict."""
     from servo_fts.core.scenario import Scenario
     from servo_fts.core.simulator import simulate
 
