@@ -286,7 +286,7 @@ def test_lint_fix_drops_trailing_blank_lines_and_an_extra_blank_line():
 
 
 def _package_imports() -> dict[str, set[str]]:
-    """Module -> the servo_fts modules it imports (any level: top, function body, TYPE_CHECKING)."""
+    """Return module -> the servo_fts modules it imports (any level: top, function body, TYPE_CHECKING)."""
     pkg_root = ROOT / "servo_fts"
     modules = {}
     for path in pkg_root.rglob("*.py"):

@@ -245,9 +245,8 @@ def test_every_writable_double_is_accepted_as_the_string_the_cli_delivers(ctx, w
         node.destroy_node()
 
 
-@pytest.mark.xfail(strict=True, reason="servo_fts/nodes/params.py _numeric_strings takes only [0-9+-.eE]: "
-                   "`ros2 param set /driver fault.sensor_stuck nan` (YAML reads nan as a string) is refused by type")
 def test_a_nan_double_is_accepted_as_the_string_nan(ctx):
+    """`ros2 param set /driver fault.sensor_stuck nan`: YAML reads nan as a string; so does `.nan`."""
     from rclpy.parameter import Parameter
 
     node = _in_process(ctx, "driver")
@@ -255,9 +254,15 @@ def test_a_nan_double_is_accepted_as_the_string_nan(ctx):
         nan_params = [n for n in _writable_doubles(node) if math.isnan(node.get_parameter(n).value)]
         assert nan_params == ["fault.sensor_stuck"]
         assert node.set_parameters([Parameter("fault.sensor_stuck", value=100.0)])[0].successful
-        res = node.set_parameters([Parameter("fault.sensor_stuck", Parameter.Type.STRING, repr(math.nan))])[0]
-        assert res.successful, res.reason
-        assert math.isnan(node.get_parameter("fault.sensor_stuck").value)
+        for text in (repr(math.nan), "NaN", ".nan"):
+            assert node.set_parameters([Parameter("fault.sensor_stuck", value=100.0)])[0].successful
+            res = node.set_parameters([Parameter("fault.sensor_stuck", Parameter.Type.STRING, text)])[0]
+            assert res.successful, (text, res.reason)
+            assert math.isnan(node.get_parameter("fault.sensor_stuck").value)
+        # An infinity is a number too, and then refused by the range, with the name.
+        res = node.set_parameters([Parameter("fault.sensor_stuck", Parameter.Type.STRING, "-.inf")])[0]
+        assert not res.successful and res.reason.startswith("fault.sensor_stuck"), res.reason
+        assert "DOUBLE" not in res.reason and "STRING" not in res.reason, res.reason
     finally:
         node.destroy_node()
 

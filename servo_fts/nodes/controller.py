@@ -559,7 +559,7 @@ class ControllerNode(ManagedNode):
         return bool(self.get_parameter("use_sim_time").value)
 
     def _ros_now_s(self) -> float:
-        """The ROS clock (s) off sim time: the system clock, read without building a Time object at 1 kHz."""
+        """Return the ROS clock (s) off sim time: the system clock, without building a Time object at 1 kHz."""
         return time.time_ns() * 1e-9
 
     def _safe(self, u: float) -> float:

@@ -512,7 +512,7 @@ class DriverNode(ManagedNode):
 
     # -- the loop -------------------------------------------------------------------------------
     def _now_s(self) -> float:
-        """The ROS clock (s): the system clock unless sim time is active, read without a Time object."""
+        """Return the ROS clock (s): the system clock unless sim time is active, read without a Time object."""
         clock = self.get_clock()
         return clock.now().nanoseconds * 1e-9 if clock.ros_time_is_active else time.time_ns() * 1e-9
 

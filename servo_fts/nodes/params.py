@@ -35,6 +35,10 @@ from rclpy.parameter import Parameter
 from servo_fts.core.params import specs_of
 
 _NUMBER_CHARS = set("0123456789+-.eE")
+# Not-a-number and the infinities as `ros2 param set` (Python's spelling) and YAML (`.nan`) write them.
+_SPECIAL_FLOATS = {"nan": math.nan, ".nan": math.nan, "inf": math.inf, "+inf": math.inf, ".inf": math.inf,
+                   "+.inf": math.inf, "infinity": math.inf, "-inf": -math.inf, "-.inf": -math.inf,
+                   "-infinity": -math.inf}
 
 
 def undeclared_overrides(node: Node) -> list[str]:
@@ -83,11 +87,15 @@ class NamedRefusalMixin:
         for p in parameters:
             if (p.type_ == Parameter.Type.STRING and self.has_parameter(p.name)
                     and self.describe_parameter(p.name).type == ParameterType.PARAMETER_DOUBLE
-                    and p.value and len(p.value) < 40 and set(p.value.strip()) <= _NUMBER_CHARS):
-                try:
-                    p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
-                except ValueError:
-                    pass  # refused by the type check, with the name
+                    and p.value and len(p.value) < 40):
+                text = p.value.strip()
+                if text.lower() in _SPECIAL_FLOATS:
+                    p = Parameter(p.name, Parameter.Type.DOUBLE, _SPECIAL_FLOATS[text.lower()])
+                elif set(text) <= _NUMBER_CHARS:
+                    try:
+                        p = Parameter(p.name, Parameter.Type.DOUBLE, float(text))
+                    except ValueError:
+                        pass  # refused by the type check, with the name
             out.append(p)
         return out
 
