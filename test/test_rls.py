@@ -20,6 +20,7 @@ eta = 0, 0.5 and 1 (the magnet model), with the default tacho noise and torque r
 
 import math
 
+import numpy as np
 import pytest
 
 from servo_fts.core.controller import ControllerConfig, SpeedController
@@ -80,3 +81,39 @@ def test_no_estimate_without_excitation_and_nan_is_skipped():
     assert math.isnan(est.eta)
     est.update(float("nan"), 1.0)
     assert math.isnan(est.eta)
+
+
+@pytest.mark.parametrize("law", ["pid_sosmc", "smc_sign", "smc_sat", "pi", "adftsmc2"])
+def test_a_constant_set_point_does_not_drift_the_estimate(law):
+    """The load test's false alarm, offline: a law held at 1200 rpm with no fault. The least-squares
+    fit it replaced drifted there under the chattering laws (eta -0.6..+5.2 for pid_sosmc).
+    """
+    from servo_fts.core.scenario import Scenario
+    from servo_fts.core.simulator import simulate
+
+    res = simulate(Scenario.from_dict({"law": law, "reference": 1200.0, "duration": 30.0, "seed": 3}))
+    est = RlsEtaEstimator()
+    etas, u_prev = [], 0.0
+    for y, u in zip(res.y, res.u_applied, strict=True):
+        etas.append(est.update(float(y), u_prev))  # y[k] ended the sample of u_applied[k - 1]
+        u_prev = float(u)
+    held = np.array(etas[5000:])  # from 5 s: the step is over
+    assert np.all(np.isfinite(held)) and np.max(np.abs(held)) <= TOL, (np.min(held), np.max(held))
+
+
+@pytest.mark.parametrize("setpoint", [600.0, 1500.0])
+def test_a_fault_that_adftsmc2_compensates_is_still_seen(setpoint):
+    """ADFTSMC-2 holds the speed through the magnet: the gain change is all there is to see."""
+    from servo_fts.core.scenario import Scenario
+    from servo_fts.core.simulator import simulate
+
+    res = simulate(Scenario.from_dict({"law": "adftsmc2", "reference": setpoint, "duration": 8.0, "seed": 3,
+                                       "faults": {"events": [{"t": 4.0, "name": "eta", "value": 1.0}]}}))
+    est = RlsEtaEstimator()
+    u_prev = 0.0
+    for k, (y, u) in enumerate(zip(res.y, res.u_applied, strict=True)):
+        eta = est.update(float(y), u_prev)
+        u_prev = float(u)
+        if k == 3999:
+            assert abs(eta) <= TOL, eta  # healthy before
+    assert abs(est.eta - 1.0) <= TOL, est.eta

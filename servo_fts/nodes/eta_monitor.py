@@ -199,7 +199,7 @@ class EtaMonitorNode(NamedRefusalNode):
         self._last_level = level
         values = {
             "evidence": det.evidence, "evidence_rule": det.config.evidence, "eta_rls": self.rls.eta,
-            "eta_rls_pole": self.rls.eta_pole, "eta_controller": self.eta_ctrl, "controller_valid": self.ctrl_valid,
+            "eta_controller": self.eta_ctrl, "controller_valid": self.ctrl_valid,
             "fault_detected": det.detected, "detections": det.detections, "detected_at": det.detected_at,
             "detection_latency_s": det.latency, "estimates_agree": not det.disagree, "t": det.t,
             "input_age_s": now - det.last_arrival, "samples": self.samples, "dropped_samples": self.dropped,
