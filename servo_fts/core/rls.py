@@ -33,7 +33,7 @@ applied voltage, after saturation, actuator fault and dead-zone), so
 
 with tau = J R / (d(eta) R + K_t K_b) at the current estimate (0.27 s at eta = 0, 0.20 s at
 eta = 1). Only windows near steady state are taken (|tau y'| <= `steady_frac` of |y|,
-10 %): there the model's tau barely matters, and a set-point step read through a tau that is
+30 %): there the model's tau barely matters, and a set-point step read through a tau that is
 5 % off does not look like a fault. Windows with |u_mean| < `min_excitation_v` are skipped too
 (an unpowered motor says nothing about its gain).
 
@@ -48,7 +48,8 @@ the model's (drift gone, but 50 false alarms/h for this estimator alone in detec
 fault-free runs with +-5 % model error), and a pole gate (it blinded the estimator exactly
 when ADFTSMC-2 compensates a real fault: the old fit reached eta ~ 1 there with a ~ 0.99).
 detection_stats (adftsmc2, +-5 % model error): no false alarm at warn_eta >= 0.1, the same
-misses as the fit, delays within +-0.1 s (docs/detection.md). No ROS here.
+misses as the fit, delays within 0.02 s of its (docs/detection.md; steady_frac 0.1 learnt too late
+after a step from rest: 0.05-0.1 s later). No ROS here.
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ def eta_from_dc_gain(p: PMSParams, gain_rpm_per_volt: float) -> float:
 
 
 def mechanical_time_constant(p: PMSParams, eta: float) -> float:
-    """tau = J R / (d(eta) R + K_t K_b) (s): the slow pole of the speed response."""
+    """Return tau = J R / (d(eta) R + K_t K_b) (s), the slow pole of the speed response."""
     return p.J * p.R / (p.damping(eta) * p.R + p.K_t * p.K_b)
 
 
@@ -84,7 +85,7 @@ class RlsEtaEstimator:
 
     def __init__(self, params: PMSParams | None = None, dt: float = 1e-3, decimation: int = 20,
                  forgetting: float = 0.98, min_excitation_v: float = 0.2, min_windows: int = 10,
-                 steady_frac: float = 0.1):
+                 steady_frac: float = 0.3):
         if not (0.0 < forgetting <= 1.0):
             raise ValueError(f"forgetting: must be in (0, 1], got {forgetting!r}")
         if decimation < 1:
