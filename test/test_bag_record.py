@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -96,7 +97,8 @@ def test_sigkill_then_reindex_keeps_every_complete_chunk(tmp_path: Path, env: di
     rec = NodeProcess(_py("servo_fts.rostools.record", "-o", str(bag), "--no-params", "--chunk-size", "16384"),
                       env, tmp_path / "record.log")
     procs.append(rec)
-    pub = subprocess.Popen(_py("servo_fts.rostools.synthetic", "--rate", "1000", "--duration", "6",
+    # Faster than the take loop can drain between two checks: the case of a loaded machine at 1 kHz.
+    pub = subprocess.Popen(_py("servo_fts.rostools.synthetic", "--rate", "20000", "--duration", "6",
                                "--wait-subscribers", "1"), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                            start_new_session=True)
     try:
@@ -185,3 +187,32 @@ def test_full_disk_stops_the_recording_at_once_and_leaves_a_recoverable_bag(tmp_
         assert r.message_count > 1000
         u = decode.joint_states(r.scan(["/voltage_command"])["/voltage_command"]).effort
     np.testing.assert_allclose(u, 1.0 + 0.001 * np.arange(u.size), rtol=0, atol=1e-12)  # the start, no gaps
+
+
+def test_duration_ends_the_recording_while_topics_keep_coming(tmp_path: Path, env: dict, procs: list) -> None:
+    """--duration 2 against a publisher that goes on for 6 s: the bag holds about 2 s, not all 6 (the
+    drain at the stop once chased a topic that came faster than it took, until the publisher ended)."""
+    bag = tmp_path / "bag"
+    rec = NodeProcess(_py("servo_fts.rostools.record", "-o", str(bag), "--no-params", "--duration", "2",
+                          "--wait-for", "joint_states"), env, tmp_path / "record.log")  # all: synthetic waits for all
+    procs.append(rec)
+    # The publisher at SCHED_FIFO, as the nodes run, and two busy processes beside the recorder: its
+    # take thread then drains slower than the topics come (the load test's case, where the stop once
+    # chased them until the publisher ended). Without the privilege the publisher runs normally.
+    fifo = ["chrt", "-f", "40"] if shutil.which("chrt") and os.geteuid() == 0 else []
+    pub = subprocess.Popen([*fifo, *_py("servo_fts.rostools.synthetic", "--rate", "1000", "--duration", "6",
+                                        "--wait-subscribers", "1")], env=env, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        assert rec.proc.wait(30) == 0, rec.output()
+        still_publishing = pub.poll() is None
+    finally:
+        for p in [pub, *busy]:
+            p.kill()
+            p.wait(10)
+    assert still_publishing, "the publisher ended first: this run shows nothing"
+    with BagReader(bag) as r:
+        js = decode.joint_states(r.scan(["/joint_states"])["/joint_states"])
+    span = float(js.stamp[-1] - js.stamp[0])
+    assert 1.0 < span <= 2.5, span

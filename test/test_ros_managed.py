@@ -116,7 +116,10 @@ def test_serial_rig_moves_only_when_activated(tmp_path, emu):
         emu.reappear()
         h.client.wait_for(lambda: any("link" in s.message for s in statuses(diag, DRV) if level(s) == ERROR), 10,
                           "ERROR naming the link")
-        time.sleep(1.0)  # reconnected meanwhile (reconnect_interval 0.2 s)
+        # Reconnected meanwhile (reconnect_interval 0.2 s; on a loaded box the HELLO can time out
+        # first, and activate is then refused with that reason): the link is up again, unarmed.
+        h.client.wait_for(lambda: any(values(s).get("link.state") == "up" for s in statuses(diag, DRV)[-1:]),
+                          15, "the link up again", procs=[drv])
         assert holds(emu, lambda u: u == 0.0, 1.0) and not emu.armed
         assert transition(h, "driver", Transition.TRANSITION_ACTIVATE)
         wait_u(h, emu, lambda u: u == 1.0, 10, "1 V after the explicit activate")

@@ -26,6 +26,7 @@ its `detections` count 0). bench/bench_realtime.py runs the same longer and repo
 
 from __future__ import annotations
 
+import dataclasses
 import random
 import signal
 import subprocess
@@ -205,6 +206,12 @@ def run_loaded(tmp_path, law: str, disturb: str) -> str:
                           h.env, tmp_path / "record.log")
         h.procs.append(rec)
         h.client.wait_for(lambda: "record: recording" in rec.output(), 60, "the recorder", procs=[rec, *procs])
+        # The judged window starts with the disturbance, on a loop in band: what happened before it is
+        # not this test's (a fresh-clone run caught a 330 ms stall of driver and controller together as
+        # the recorder started, ERROR'd then, before the bag began; its tail opened the recording).
+        h.client.wait_for(lambda: abs(js.last() - SETPOINT) < 50.0, 20, "the set point before the disturbance",
+                          procs=procs)
+        t_start = time.time()  # the real-time stamps are the system clock
         load = busy_cores(2) if disturb == "load" else []
         rng = random.Random(law)
         try:
@@ -224,6 +231,8 @@ def run_loaded(tmp_path, law: str, disturb: str) -> str:
         rec.proc.wait(30)
         assert rec.proc.returncode == 0, rec.output()[-2000:]
         run = read_run(bag)
+        before = run.t < t_start
+        run = dataclasses.replace(run, t=run.t[~before], speed=run.speed[~before], applied=run.applied[~before])
         assert run.driver_rates, "no driver loop status recorded"
         verdict = judge(run)
         honest = judge_honesty(run)

@@ -116,6 +116,7 @@ class Recorder:
         self.stats = RecordStats(received=dict.fromkeys(self.topics, 0))
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
+        self._stop_ns = 0  # DDS reception-clock time of stop(): what arrives later is not this recording's
         self._subs: list[Any] = []
         self._take_thread: threading.Thread | None = None
         self._write_thread: threading.Thread | None = None
@@ -238,6 +239,8 @@ class Recorder:
                             r = h.take_message(types[j], True)
                             if r is None:
                                 break
+                            if stopping and r[1]["received_timestamp"] > self._stop_ns:
+                                break  # arrived after stop(): a 1 kHz topic would never let the drain end
                             if not seen[i]:
                                 seen[i] = True
                                 t = self.topics[i]
@@ -253,8 +256,8 @@ class Recorder:
                                 sec, nsec = stamp(r[0], 4)
                                 self.last_stamp_ns = sec * 1_000_000_000 + nsec
                                 self.js_count += 1
-                if stopping and got == 0:
-                    break
+                if stopping:
+                    break  # one pass took everything that had arrived before stop()
                 if got:
                     time.sleep(0.002)  # let messages batch up: fewer wake-ups per message
         finally:
@@ -302,6 +305,7 @@ class Recorder:
         After a failed write the file is left as it is (its complete chunks are on disk, for
         `reindex`) and BagError says what happened.
         """
+        self._stop_ns = time.time_ns()  # the reception timestamps' clock (rmw: system time)
         self._stop.set()
         if self._take_thread is not None:
             self._take_thread.join()
