@@ -190,8 +190,10 @@ def test_full_disk_stops_the_recording_at_once_and_leaves_a_recoverable_bag(tmp_
 
 
 def test_duration_ends_the_recording_while_topics_keep_coming(tmp_path: Path, env: dict, procs: list) -> None:
-    """--duration 2 against a publisher that goes on for 6 s: the bag holds about 2 s, not all 6 (the
-    drain at the stop once chased a topic that came faster than it took, until the publisher ended)."""
+    """--duration 2 against a publisher that goes on for 6 s: the bag holds about 2 s, not all 6.
+
+    The drain at the stop once chased a topic that came faster than it took, until the publisher ended.
+    """
     bag = tmp_path / "bag"
     rec = NodeProcess(_py("servo_fts.rostools.record", "-o", str(bag), "--no-params", "--duration", "2",
                           "--wait-for", "joint_states"), env, tmp_path / "record.log")  # all: synthetic waits for all
