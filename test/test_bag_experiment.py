@@ -79,7 +79,7 @@ def test_launched_lockstep_run_equals_the_simulator(launched_run) -> None:
     assert run.fault_times == [0.5] and run.problems == []  # recorded on /fault_events at its exact sample
     assert run.eta_source == "fault_events"
     sim_traces, sim_metrics = simulate_run(run)
-    for k in ("y", "u", "eta_hat"):
+    for k in ("y", "u", "eta_hat", "s", "s_dot"):  # s_dot: the rate the node takes of sigma_dot
         scale = max(1.0, float(np.abs(sim_traces[k]).max()))
         np.testing.assert_allclose(run.traces[k], sim_traces[k], rtol=0, atol=TIGHT * scale)
     ours = metrics_of_run(run)

@@ -385,7 +385,8 @@ def simulate_run(run: Run) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     if run.scenario.law in DRIVES_SIGMA_DOT:
         # Named as the controller node publishes them: s is what the law drives to zero (sigma_dot).
         traces["sigma"], traces["s"] = traces["s"], traces["s_dot"]
-        traces["s_dot"] = np.gradient(traces["s"], run.scenario.dt)
+        # ... and its rate as the node takes it, causally: a backward difference, 0 at the first step.
+        traces["s_dot"] = np.concatenate(([0.0], np.diff(traces["s"]) / run.scenario.dt))
     return traces, metrics_of(res).as_dict()
 
 

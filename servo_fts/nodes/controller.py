@@ -513,7 +513,7 @@ class ControllerNode(ManagedNode):
             self.pub_eta.publish(self._eta_msg)
         law = self.sc.ctrl.name
         s_pub = driven_variable(law, out.s, out.s_dot)
-        s_dot_pub = out.s_dot if s_pub is out.s else self._rate_of(s_pub, dt)
+        s_dot_pub = out.s_dot if s_pub is out.s else self._rate_of(s_pub, self.dt if dt is None else dt)
         if self._signals.add((u, s_pub, s_dot_pub, out.u_eq, out.u_sw, out.eta_hat, out.x1, out.x2, self.setpoint,
                               out.s, 1.0 if eta_valid else 0.0, t, dt if dt is not None else self.dt, float(mode))):
             self._flush_signals()
