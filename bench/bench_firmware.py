@@ -48,8 +48,8 @@ sys.path.insert(0, str(ROOT))
 from servo_fts.core.controller import ControllerConfig, SpeedController  # noqa: E402
 from servo_fts.core.laws import make_gains  # noqa: E402
 from servo_fts.core.plant import RPM_PER_RAD_S  # noqa: E402
-from servo_fts.hw.backend import SerialBackend  # noqa: E402
 from servo_fts.hw.firmware_rig import FirmwareBuildError, HostFirmware  # noqa: E402
+from servo_fts.hw.serial_backend import SerialBackend  # noqa: E402
 
 
 def load() -> str:

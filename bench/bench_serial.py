@@ -48,7 +48,7 @@ from servo_fts.core.controller import ControllerConfig, SpeedController  # noqa:
 from servo_fts.core.laws import make_gains  # noqa: E402
 from servo_fts.core.plant import RPM_PER_RAD_S  # noqa: E402
 from servo_fts.hw import protocol as wire  # noqa: E402
-from servo_fts.hw.backend import DEFAULT_BAUD, SerialBackend  # noqa: E402
+from servo_fts.hw.serial_backend import DEFAULT_BAUD, SerialBackend  # noqa: E402
 
 
 def start_emulator(link: str, *args: str) -> subprocess.Popen:

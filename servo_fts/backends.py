@@ -18,7 +18,8 @@ A backend owns the motor side of one control period. The driver calls `read()` o
 then `step(u, dt)` once per period: apply `u` volts for one period (or for `dt` s, the time that
 really passed since the last step, in real time) and return the measurement at its end. A real
 rig ignores `dt`: its motor turns on its own clock. `sim` runs the core's plant model; `serial`
-talks to a DAQ bridge (servo_fts.hw).
+talks to a DAQ bridge (`SerialBackend` in servo_fts.hw.serial_backend). This module holds the
+protocol and the sim backend.
 Everything here is plain Python (no rclpy), so backends are tested without ROS.
 """
 

@@ -40,8 +40,8 @@ from servo_fts.core.controller import ControllerConfig, SpeedController
 from servo_fts.core.gainsets import load_gain_set
 from servo_fts.core.laws import make_gains
 from servo_fts.core.plant import RPM_PER_RAD_S
-from servo_fts.hw.backend import SerialBackend
 from servo_fts.hw.firmware_rig import ROOT, FirmwareBuildError, HostFirmware, build
+from servo_fts.hw.serial_backend import SerialBackend
 
 R = 1200.0  # rpm
 N = 1500  # 1.5 s at 1 kHz

@@ -37,8 +37,8 @@ from servo_fts.core.faults import FaultState
 from servo_fts.core.gainsets import load_gain_set
 from servo_fts.core.laws import make_gains
 from servo_fts.core.plant import RPM_PER_RAD_S
-from servo_fts.hw.backend import SerialBackend
 from servo_fts.hw.emulator import BridgeEmulator, EmulatorConfig
+from servo_fts.hw.serial_backend import SerialBackend
 
 R = 1200.0  # rpm
 N = 1500  # 1.5 s at 1 kHz

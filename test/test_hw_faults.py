@@ -28,8 +28,8 @@ import time
 
 import pytest
 
-from servo_fts.hw.backend import SerialBackend
 from servo_fts.hw.emulator import BridgeEmulator, EmulatorConfig
+from servo_fts.hw.serial_backend import SerialBackend
 
 T_ZERO_BOUND = 0.100  # s: stated bound from fault onset to 0 V at the PMS input (docs/serial.md)
 U = 1.0  # V commanded throughout
@@ -483,7 +483,7 @@ def test_bad_hello_ack_is_rejected(tmp_path, field, value):
 
 def test_hello_ack_field_checks():
     from servo_fts.hw import protocol as wire
-    from servo_fts.hw.backend import _bad_hello_fields
+    from servo_fts.hw.serial_backend import _bad_hello_fields
     good = wire.HelloAck(1, 1, 0, 50, 1000, 2000, 2.5, "X")
     assert _bad_hello_fields(good) == ""
     assert "encoder_cpr" in _bad_hello_fields(wire.HelloAck(1, 1, 0, 50, 1000, -1, 2.5, "X"))

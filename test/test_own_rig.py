@@ -83,7 +83,7 @@ def assert_tuned_beats_retuned_on_the_rig_in_simulation(tuned_gains) -> None:
 
 # ---------------------------------------------------------------------------------- without ROS
 def _serial(emu_path: str):
-    from servo_fts.hw.backend import SerialBackend
+    from servo_fts.hw.serial_backend import SerialBackend
 
     # Lock-step: a retried SET_VOLTAGE would not step twice, but give replies time on a loaded box.
     be = SerialBackend(emu_path, reply_timeout=0.5, hello_timeout=0.5, link_timeout=2.0)

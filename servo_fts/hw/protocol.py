@@ -30,7 +30,7 @@ One frame on the wire::
 
 Units on the wire are the bridge's own electrical terminals, not SI motor quantities: the
 command is volts at the bridge's output terminal, the tacho is volts at the bridge's tacho
-terminal, the encoder is counts. `servo_fts.hw.backend.SerialBackend` converts to rad/s and to
+terminal, the encoder is counts. `servo_fts.hw.serial_backend.SerialBackend` converts to rad/s and to
 volts at the PMS input with its calibration (tacho V per 1000 rpm, amplifier gain, offset).
 """
 

@@ -140,7 +140,7 @@ def make_backend(node_params: dict[str, Any]) -> Backend:
             dt=dt, seed=int(node_params.get("seed", 0)), faults=faults_from(node_params),
         )
     if name == "serial":
-        from servo_fts.hw.backend import SerialBackend  # lazily: 'sim' needs no pyserial
+        from servo_fts.hw.serial_backend import SerialBackend  # lazily: 'sim' needs no pyserial
 
         return SerialBackend(
             port=node_params.get("serial.port", SERIAL_DEFAULTS["serial.port"]),
