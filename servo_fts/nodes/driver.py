@@ -637,21 +637,21 @@ class DriverNode(ManagedNode):
         """
         if not self._pending_due(t_now):
             return be.step(u, dt)
-        if self.is_sim and dt is not None:
-            start = t_now - dt
-            before = min(dt, max(0.0, self._pending_at - start))
-            if before < 1e-6:  # due when the interval began (after a stall): all of it has the change
-                self._apply_pending(start)
-                return be.step(u, dt)
-            if dt - before < 1e-6:  # due at this tick (the plant's grid is 1 us): the next interval has it
-                sample = be.step(u, dt)
-                self._apply_pending(t_now)
-                return sample
+        if not self.is_sim or dt is None:
+            self._apply_pending(t_now)
+            return be.step(u, dt)
+        start = t_now - dt
+        before = min(dt, max(0.0, self._pending_at - start))  # the part of the interval before fault.at
+        if dt - before < 1e-6:  # due at this tick (the plant's grid is 1 us): the next interval has it
+            sample = be.step(u, dt)
+            self._apply_pending(t_now)
+            return sample
+        if before < 1e-6:
+            before = 0.0  # due when the interval began (after a stall): all of it has the change
+        else:
             be.step(u, before)
-            self._apply_pending(start + before)
-            return be.step(u, dt - before)
-        self._apply_pending(t_now)
-        return be.step(u, dt)
+        self._apply_pending(start + before)
+        return be.step(u, dt - before)
 
     def _lockstep_idle(self) -> None:
         now = time.monotonic()
