@@ -116,7 +116,7 @@ class Recorder:
         self.stats = RecordStats(received=dict.fromkeys(self.topics, 0))
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
-        self._stop_ns = 0  # DDS reception-clock time of stop(): what arrives later is not this recording's
+        self._stop_ns = 0  # time of stop() on the publishers' clock: what is published later is not recorded
         self._subs: list[Any] = []
         self._take_thread: threading.Thread | None = None
         self._write_thread: threading.Thread | None = None
@@ -239,8 +239,11 @@ class Recorder:
                             r = h.take_message(types[j], True)
                             if r is None:
                                 break
-                            if stopping and r[1]["received_timestamp"] > self._stop_ns:
-                                break  # arrived after stop(): a 1 kHz topic would never let the drain end
+                            if stopping and r[1]["source_timestamp"] > self._stop_ns:
+                                # Published after stop(): not this recording's. (Cut by publication
+                                # time, so a message sent before but delivered late is still kept;
+                                # without a cut a topic faster than this drain would never let it end.)
+                                break
                             if not seen[i]:
                                 seen[i] = True
                                 t = self.topics[i]
@@ -256,8 +259,8 @@ class Recorder:
                                 sec, nsec = stamp(r[0], 4)
                                 self.last_stamp_ns = sec * 1_000_000_000 + nsec
                                 self.js_count += 1
-                if stopping:
-                    break  # one pass took everything that had arrived before stop()
+                if stopping and got == 0:
+                    break  # nothing published before stop() is left
                 if got:
                     time.sleep(0.002)  # let messages batch up: fewer wake-ups per message
         finally:
@@ -305,7 +308,7 @@ class Recorder:
         After a failed write the file is left as it is (its complete chunks are on disk, for
         `reindex`) and BagError says what happened.
         """
-        self._stop_ns = time.time_ns()  # the reception timestamps' clock (rmw: system time)
+        self._stop_ns = time.time_ns()  # the source timestamps' clock (rmw: system time, one host)
         self._stop.set()
         if self._take_thread is not None:
             self._take_thread.join()
