@@ -27,6 +27,7 @@ import types
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from servo_fts.core.plant import RPM_PER_RAD_S
@@ -157,8 +158,9 @@ def test_outputs_carry_the_stamp_of_their_sample(ctx, monkeypatch):
     f.run(0.1)
     m = f.msg()
     node._on_joint_states(m)
-    got = (node._u_msg.header.stamp.sec, node._u_msg.header.stamp.nanosec)
-    assert got == (m.header.stamp.sec, m.header.stamp.nanosec)
+    sent = deserialize_message(node._last_command, JointState)  # what went out, read by rclpy
+    assert (sent.header.stamp.sec, sent.header.stamp.nanosec) == (m.header.stamp.sec, m.header.stamp.nanosec)
+    assert list(sent.name) == [JOINT_NAME] and sent.effort[0] == node._last_u
     sig = rows[-1]
     assert sig["t_sample"] == pytest.approx(f.sample.t, abs=1e-9) and sig["dt"] == pytest.approx(1e-3)
 
@@ -386,7 +388,7 @@ def test_applied_voltage_is_decimated_but_a_stop_goes_out_with_its_sample(ctx, m
     node = drv.DriverNode(context=ctx)
     applied, efforts = [], []
     monkeypatch.setattr(node.pub_u, "publish", lambda m: applied.append((node.steps, m.data)))
-    monkeypatch.setattr(node.pub_js, "publish", lambda m: efforts.append(m.effort[0]))
+    monkeypatch.setattr(node.pub_js, "publish", lambda m: efforts.append(deserialize_message(m, JointState).effort[0]))
     node.steps = 0
 
     def tick(u: float) -> None:

@@ -143,8 +143,12 @@ def test_sim_deactivate_gives_0v_within_a_period_and_controller_round_trip_is_bu
     with RosHarness(tmp_path) as h:
         procs = [h.start("driver", {"timing.min_rate_fraction": 0.05}, installed=False),
                  h.start("controller", {"controller_type": "pi", "setpoint_rpm": 1000.0}, installed=False)]
-        # Every sample's applied voltage: joint_states effort[0] (/applied_voltage is decimated).
-        applied = h.client.subscribe("/joint_states", JointState, SIGNAL_QOS, transform=lambda m: m.effort[0])
+        # Every sample's applied voltage: joint_states effort[0] (/applied_voltage is decimated),
+        # with the sample's stamp (the driver's system clock): when the sample was taken, not when
+        # this busy test process got round to it.
+        applied = h.client.subscribe("/joint_states", JointState, SIGNAL_QOS,
+                                     transform=lambda m: (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9,
+                                                          m.effort[0]))
         cmd = h.client.subscribe("/voltage_command", JointState, transform=lambda m: m.effort[0])
         js = h.client.subscribe("/joint_states", JointState, SIGNAL_QOS,
                                 transform=lambda m: m.velocity[0] * 9.549296585513721)
@@ -157,14 +161,18 @@ def test_sim_deactivate_gives_0v_within_a_period_and_controller_round_trip_is_bu
         h.client.wait_for(lambda: len(cmd) > n + 5, 10, "commands after activate")
         first = cmd.messages()[n]
         assert abs(first - last) <= 0.3, (last, cmd.messages()[n:n + 5])
-        # The driver deactivates: the next period already applies 0 V.
+        # The driver deactivates: every sample it takes after that applies 0 V. The ticks and the
+        # transition run in the driver's one executor thread, so a sample stamped after the
+        # transition returned was taken after on_deactivate.
+        t_asked = time.time()
         assert transition(h, "driver", Transition.TRANSITION_DEACTIVATE)
-        t0 = time.monotonic()
-        h.client.wait_for(lambda: [u for t, u in applied.items() if t > t0], 5, "a sample after deactivate")
-        after = [u for t, u in applied.items() if t > t0]
-        assert after[0] == 0.0 or (len(after) > 1 and after[1] == 0.0), after[:3]
-        time.sleep(0.2)
-        assert all(u == 0.0 for t, u in applied.items() if t > t0 + 0.05)
+        t0 = time.time()
+        h.client.wait_for(lambda: [u for st, u in applied.messages() if st > t0 + 0.2], 5,
+                          "samples for 0.2 s after deactivate")
+        after = [u for st, u in applied.messages() if st > t0]
+        assert len(after) > 100 and all(u == 0.0 for u in after), after[:5]
+        before = [u for st, u in applied.messages() if t_asked - 0.1 < st < t_asked]
+        assert before and all(u != 0.0 for u in before), before[-5:]  # it was driving until then
 
 
 @pytest.mark.parametrize("exe", ["driver", "controller", "eta_monitor", "bringup"])

@@ -70,7 +70,7 @@ from servo_fts.core.laws import LAW_NAMES, LAWS, make_gains, make_law
 from servo_fts.core.plant import RPM_PER_RAD_S, PMSParams
 from servo_fts.core.supervisor import Mode, SupervisedController, SupervisorParams, check_gains, driven_variable
 from servo_fts.core.timing import AgeStats, LoopTiming, TimingParams
-from servo_fts.nodes import msgs
+from servo_fts.nodes import msgs, wire
 from servo_fts.nodes.params import ManagedNode, declare, declare_dataclass, descriptor, finite
 from servo_fts.nodes.runtime import passes_through, run_node
 
@@ -273,13 +273,17 @@ class ControllerNode(ManagedNode):
         qos = msgs.signal_qos(self._sim_time())  # sim time: a lock-step driver
         self.pub_eta = self.create_publisher(Float64, "eta_hat", qos)
         self.pub_sig = self.create_publisher(Float64MultiArray, "controller_signals", qos)
-        self._u_msg = msgs.command_msg()
+        self._u_enc = wire.OneJointEncoder(msgs.JOINT_NAME, ("effort",))
+        self._u_stamp = (0, 0)
+        self._last_command = b""  # the last voltage_command sent (CDR bytes)
         self._eta_msg = Float64()
         self._signals = msgs.SignalBatch(self.signals_batch)
         self.pub_diag = self.create_publisher(msgs.DiagnosticArray, "/diagnostics", 10)
+        # Raw: the sample arrives as CDR bytes, read by servo_fts.nodes.wire without building a
+        # Python JointState (~10 us of a 1 ms period).
         self.create_subscription(JointState, "joint_states", self._on_joint_states,
                                  msgs.overridable(msgs.CONTROL_QOS),
-                                 qos_overriding_options=msgs.control_overrides())
+                                 qos_overriding_options=msgs.control_overrides(), raw=True)
         self.create_subscription(Float64, "setpoint_rpm", self._on_setpoint, 10)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.01, self._watchdog, clock=steady)
@@ -392,7 +396,7 @@ class ControllerNode(ManagedNode):
             self.get_logger().warning(f"setpoint_rpm: refused {r!r} (must be finite, within +-{SETPOINT_MAX:g} rpm)",
                                       throttle_duration_sec=1.0)
 
-    def _speed_of(self, msg: JointState) -> tuple[float, float] | None:
+    def _speed_of(self, msg: wire.JointReading) -> tuple[float, float] | None:
         """(rpm, applied V) of the pms_motor joint, or None (counted) when the message is not ours."""
         try:
             i = msg.name.index(msgs.JOINT_NAME)
@@ -425,14 +429,20 @@ class ControllerNode(ManagedNode):
             return True
         return False
 
-    def _on_joint_states(self, msg: JointState) -> None:
+    def _on_joint_states(self, data: bytes | JointState) -> None:
+        """Step on one joint_states sample (CDR bytes from the raw subscription, or a JointState)."""
         self._apply_pending()
+        try:
+            msg = wire.reading(data)
+        except wire.WireError:
+            self.c["malformed"] += 1
+            return
         got = self._speed_of(msg)
         if got is None:
             return
         y, applied = got
         self._samples_seen += 1
-        st = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        st = msg.stamp
         t = st[0] + st[1] * 1e-9
         sim = self._sim_time()
         if self._last_stamp is not None and st == self._last_stamp and (not self.tripped or sim):
@@ -549,11 +559,11 @@ class ControllerNode(ManagedNode):
         self._last_stamp = self._last_t = self._stepped_t = None
 
     def _publish_u(self, u: float) -> None:
-        m = self._u_msg
+        """Send u (V), stamped with the sample it answers: CDR bytes of a JointState, effort only."""
         if self._last_stamp is not None:
-            m.header.stamp.sec, m.header.stamp.nanosec = self._last_stamp
-        m.effort[0] = u
-        self.pub_u.publish(m)
+            self._u_stamp = self._last_stamp
+        self._last_command = self._u_enc.encode(self._u_stamp[0], self._u_stamp[1], u)
+        self.pub_u.publish(self._last_command)
 
     def _sim_time(self) -> bool:
         return bool(self.get_parameter("use_sim_time").value)

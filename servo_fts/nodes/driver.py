@@ -83,7 +83,7 @@ from servo_fts.backends import Backend, Sample, SimBackend
 from servo_fts.core.faults import FaultState
 from servo_fts.core.plant import PMSParams, SensorParams
 from servo_fts.core.timing import AgeStats, LoopTiming, TimingParams
-from servo_fts.nodes import msgs
+from servo_fts.nodes import msgs, wire
 from servo_fts.nodes.inbox import Inbox
 from servo_fts.nodes.params import ManagedNode, declare, declare_dataclass, descriptor, field_descriptors
 from servo_fts.nodes.runtime import passes_through, run_node
@@ -264,12 +264,9 @@ class DriverNode(ManagedNode):
         self.command_ages = AgeStats(float(v["command_timeout"]))
         self._command_age_summary = {f"command_{k}": x for k, x in self.command_ages.window().items()}
 
-        # One message of each kind, reused: rclpy serializes at publish(), so only the data fields change.
-        self._js = JointState()
-        self._js.name = [msgs.JOINT_NAME]
-        self._js.position = [0.0]
-        self._js.velocity = [0.0]
-        self._js.effort = [0.0]
+        # joint_states goes out as CDR bytes packed into a template (servo_fts.nodes.wire: no
+        # Python-to-C message conversion at 1 kHz); the others are reused messages.
+        self._js = wire.OneJointEncoder(msgs.JOINT_NAME)
         self._u_msg = Float64()
         self._clock_msg = Clock()
         js_qos = msgs.overridable(msgs.signal_qos(self.lockstep))
@@ -286,11 +283,11 @@ class DriverNode(ManagedNode):
         if self.lockstep:
             self.create_subscription(JointState, "voltage_command", self._on_command,
                                      msgs.overridable(msgs.CONTROL_QOS),
-                                     qos_overriding_options=msgs.control_overrides())
+                                     qos_overriding_options=msgs.control_overrides(), raw=True)
         else:
             self._commands = Inbox(self, JointState, "voltage_command",
                                    msgs.overridable(msgs.CONTROL_QOS),
-                                   qos_overriding_options=msgs.control_overrides())
+                                   qos_overriding_options=msgs.control_overrides(), raw=True)
         self.create_service(Trigger, "~/estop", self._on_estop)
         # The driver is the time source: its timers run on the steady clock, never on /clock (with
         # use_sim_time a lock-step driver would otherwise wait for itself).
@@ -516,18 +513,26 @@ class DriverNode(ManagedNode):
         clock = self.get_clock()
         return clock.now().nanoseconds * 1e-9 if clock.ros_time_is_active else time.time_ns() * 1e-9
 
-    def _on_command(self, msg: JointState, received_ns: int = 0) -> None:
-        """Check one voltage_command and keep it as the voltage to apply (`received_ns`: DDS arrival, 0 = unknown)."""
+    def _on_command(self, msg: bytes | JointState, received_ns: int = 0) -> None:
+        """Check one voltage_command (CDR bytes or a JointState) and keep it as the voltage to apply.
+
+        `received_ns`: its DDS arrival, 0 = unknown.
+        """
         self.commands += 1
-        if msg.name and msg.name[0] != msgs.JOINT_NAME:
+        try:
+            cmd = wire.reading(msg)
+        except wire.WireError:
+            self.bad_commands += 1
+            return
+        if cmd.name and cmd.name[0] != msgs.JOINT_NAME:
             self.foreign_commands += 1
             return
-        if len(msg.effort) < 1:
+        if len(cmd.effort) < 1:
             self.bad_commands += 1
             return
         if not self.active:
             return
-        st = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        st = cmd.stamp
         if self.lockstep:
             if st != self._last_stamp:
                 # Not the answer to the sample last published (a second publisher, a late or
@@ -541,7 +546,7 @@ class DriverNode(ManagedNode):
             if age > self.params["command_timeout"]:
                 self.stale_commands += 1  # computed from a sample too old to act on
                 return
-        u = float(msg.effort[0])
+        u = float(cmd.effort[0])
         if not math.isfinite(u):
             self.bad_commands += 1
             u = 0.0
@@ -661,16 +666,14 @@ class DriverNode(ManagedNode):
 
     def _publish(self, sample: Sample, t_stamp: float | None = None) -> None:
         """Publish `sample`, stamped `t_stamp` (s; default: its sim time in lock-step, now in real time)."""
-        js = self._js
-        st = js.header.stamp
         if self.lockstep:
-            st.sec, st.nanosec = _ns(sample.t if t_stamp is None else t_stamp)
+            sec, nsec = _ns(sample.t if t_stamp is None else t_stamp)
             c = self._clock_msg.clock
-            c.sec, c.nanosec = st.sec, st.nanosec
+            c.sec, c.nanosec = sec, nsec
             self.pub_clock.publish(self._clock_msg)
         else:
-            st.sec, st.nanosec = _ns(self._now_s() if t_stamp is None else t_stamp)
-        self._last_stamp = (st.sec, st.nanosec)
+            sec, nsec = _ns(self._now_s() if t_stamp is None else t_stamp)
+        self._last_stamp = (sec, nsec)
         applied = float(sample.applied_voltage) if math.isfinite(sample.applied_voltage) else 0.0
         self._u_countdown -= 1
         # A stop is never hidden by the decimation: a change to 0 V goes out with its sample.
@@ -678,10 +681,8 @@ class DriverNode(ManagedNode):
             self._u_countdown = self.params["applied_voltage_decimation"]
             self._u_msg.data = applied
             self.pub_u.publish(self._u_msg)
-        js.position[0] = float(sample.position)
-        js.velocity[0] = float(sample.velocity) if sample.ok else math.nan
-        js.effort[0] = applied
-        self.pub_js.publish(js)
+        velocity = float(sample.velocity) if sample.ok else math.nan
+        self.pub_js.publish(self._js.encode(sec, nsec, float(sample.position), velocity, applied))
         self._last_pub_wall = time.monotonic()
 
     # -- diagnostics ----------------------------------------------------------------------------

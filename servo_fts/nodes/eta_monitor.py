@@ -38,6 +38,7 @@ evidence rules, staleness; its docstring is the specification); this node only f
 
 from __future__ import annotations
 
+import copy
 import math
 import sys
 import time
@@ -52,7 +53,7 @@ from std_msgs.msg import Bool, Float64, Float64MultiArray
 from servo_fts.core.detection import EVIDENCE, SPECS, DetectorConfig, FaultDetector
 from servo_fts.core.plant import RPM_PER_RAD_S, PMSParams
 from servo_fts.core.rls import RlsEtaEstimator
-from servo_fts.nodes import msgs
+from servo_fts.nodes import msgs, wire
 from servo_fts.nodes.inbox import Inbox, helper_node
 from servo_fts.nodes.params import NamedRefusalNode, declare, declare_dataclass, descriptor
 from servo_fts.nodes.runtime import run_node
@@ -96,6 +97,7 @@ class EtaMonitorNode(NamedRefusalNode):
         self.samples = 0
         self.dropped = 0  # joint_states samples lost between batches (stamp gaps > 1.5 periods)
         self.no_effort = 0  # joint_states without effort[0]: no applied voltage for the RLS
+        self.malformed = 0  # joint_states that are not well-formed CDR
         self.eta_ctrl = math.nan
         self.ctrl_valid = False
         self._sig_valid = False  # every controller_signals message of the last batch that had some said eta_valid 1
@@ -112,8 +114,17 @@ class EtaMonitorNode(NamedRefusalNode):
         self._fault_msg = Bool()
         # The inputs live on a node no executor spins: their samples wait in the reader's queue.
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth), reliability=ReliabilityPolicy.RELIABLE)
+        # joint_states in real time: best effort, the ROS sensor-data convention. A reliable reader
+        # costs the driver's writer its acknowledgements at 1 kHz (docs/ros.md, "Session 6"); a
+        # lost sample is a counted gap (dropped_samples) the windowed estimator skips. Lock-step
+        # (sim time): reliable, so a replay feeds it every sample. Either can be overridden the ROS
+        # way, qos_overrides./joint_states.subscription.reliability.
+        js_qos = copy.copy(qos)
+        if not self.get_parameter("use_sim_time").value:
+            js_qos.reliability = ReliabilityPolicy.BEST_EFFORT
         self._inputs = helper_node(self)
-        self._js_in = Inbox(self, JointState, "joint_states", qos, helper=self._inputs)
+        self._js_in = Inbox(self, JointState, "joint_states", js_qos, helper=self._inputs, raw=True,
+                            qos_overriding_options=msgs.control_overrides())
         self._sig_in = Inbox(self, Float64MultiArray, "controller_signals", qos, helper=self._inputs)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.refuse_undeclared_overrides()
@@ -149,8 +160,13 @@ class EtaMonitorNode(NamedRefusalNode):
         self.ctrl_valid = self._sig_valid and now - self._sig_arrival <= self.detector.config.stale_after
         newest = math.nan
         period = 1.0 / self.rate_hz
-        for js, _ in self._js_in.take_all():
-            t = msgs.to_sec(js.header.stamp)
+        for data, _ in self._js_in.take_all():
+            try:
+                js = wire.decode_joint_state(data)  # CDR bytes: no Python JointState per sample
+            except wire.WireError:
+                self.malformed += 1
+                continue
+            t = js.sec + js.nanosec * 1e-9
             if math.isfinite(self._last_stamp):
                 if t <= self._last_stamp:
                     continue  # a re-published or reordered sample: already used
@@ -203,6 +219,7 @@ class EtaMonitorNode(NamedRefusalNode):
             "fault_detected": det.detected, "detections": det.detections, "detected_at": det.detected_at,
             "detection_latency_s": det.latency, "estimates_agree": not det.disagree, "t": det.t,
             "input_age_s": now - det.last_arrival, "samples": self.samples, "dropped_samples": self.dropped,
+            "malformed_samples": self.malformed,
             "gaps": det.gaps, "rls_windows": self.rls.windows, "dc_gain_rpm_per_volt": self.rls.dc_gain_rpm_per_volt,
             "warn_eta": det.config.warn_eta, "error_eta": det.config.error_eta,
         }

@@ -39,7 +39,8 @@ class Inbox:
     """A queue of one topic's messages, owned by `owner` (names and remappings resolve through it)."""
 
     def __init__(self, owner: Node, msg_type: type, topic: str, qos: QoSProfile,
-                 qos_overriding_options: QoSOverridingOptions | None = None, helper: Node | None = None):
+                 qos_overriding_options: QoSOverridingOptions | None = None, helper: Node | None = None,
+                 raw: bool = False):
         self.owner = owner
         self.helper = helper if helper is not None else helper_node(owner)
         self._own_helper = helper is None
@@ -53,10 +54,13 @@ class Inbox:
                                               qos_overriding_options=qos_overriding_options)
             qos = probe.qos_profile
             owner.destroy_subscription(probe)
-        self.sub = self.helper.create_subscription(msg_type, self.topic, lambda _m: None, qos)
+        self.sub = self.helper.create_subscription(msg_type, self.topic, lambda _m: None, qos, raw=raw)
 
     def take_all(self) -> list[tuple[Any, int]]:
-        """Return every queued message, oldest first, with its DDS reception time [ns, system clock]."""
+        """Return every queued message (CDR bytes when `raw`), oldest first, with its DDS reception time.
+
+        The reception time is in ns of the system clock.
+        """
         out: list[tuple[Any, int]] = []
         sub = self.sub
         with sub.handle:

@@ -23,7 +23,6 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 JOINT_NAME = "pms_motor"
@@ -86,14 +85,6 @@ OK, WARN, ERROR, STALE = (DiagnosticStatus.OK[0], DiagnosticStatus.WARN[0], Diag
                           DiagnosticStatus.STALE[0])
 LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
 FAULT_STATUS = "servo_fts: fault"
-
-
-def command_msg() -> JointState:
-    """Return a voltage_command to reuse: effort[0] = V, header.stamp = the answered sample's stamp."""
-    msg = JointState()
-    msg.name = [JOINT_NAME]
-    msg.effort = [0.0]
-    return msg
 
 
 def worst(*levels: int) -> int:
