@@ -450,3 +450,34 @@ def test_a_driver_stall_runs_the_sim_motor_on_the_held_voltage_then_0v_and_says_
     node._on_diagnostics_timer()
     assert [s for a in sent for s in a.status if s.name == "servo_fts: driver"][-1].message == "running"
     node.destroy_node()
+
+
+@pytest.mark.parametrize("sim, override, expected", [
+    (False, None, "BEST_EFFORT"), (True, None, "RELIABLE"), (False, "reliable", "RELIABLE")])
+def test_eta_monitor_reads_joint_states_best_effort_in_real_time_reliable_with_sim_time(ctx, sim, override, expected):
+    from rclpy.qos import ReliabilityPolicy
+
+    from servo_fts.nodes.eta_monitor import EtaMonitorNode
+
+    params = [Parameter("use_sim_time", value=sim)]
+    if override:
+        params.append(Parameter("qos_overrides./joint_states.subscription.reliability", value=override))
+    node = EtaMonitorNode(context=ctx, parameter_overrides=params)
+    assert node._js_in.sub.qos_profile.reliability == getattr(ReliabilityPolicy, expected)
+    assert node._js_in.sub.qos_profile.depth == node.get_parameter("queue_depth").value
+    assert node._sig_in.sub.qos_profile.reliability == ReliabilityPolicy.RELIABLE  # controller_signals: always
+    node.destroy_node()
+
+
+def test_eta_monitor_counts_malformed_joint_states_and_learns_from_the_rest(ctx):
+    from servo_fts.nodes import wire
+    from servo_fts.nodes.eta_monitor import EtaMonitorNode
+
+    node = EtaMonitorNode(context=ctx)
+    enc = wire.OneJointEncoder(JOINT_NAME)
+    batch = [(b"\x00\x01\x00\x00garbage", 0)] + [(enc.encode(1, k * 1_000_000, 0.0, 100.0, 1.0), 0) for k in range(50)]
+    node._js_in.take_all = lambda: batch
+    node._sig_in.take_all = lambda: []
+    node._on_batch()
+    assert node.malformed == 1 and node.samples == 50 and node.dropped == 0
+    node.destroy_node()
