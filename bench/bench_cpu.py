@@ -170,7 +170,7 @@ class Procs:
         self._logs.append(log)
         self.procs[name] = subprocess.Popen(cmd, env={**self.env, **(extra_env or {})}, stdout=log,
                                             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                            start_new_session=True)
+                                            start_new_session=True, cwd=ROOT)  # `-m` imports from cwd first
 
     def cpu(self) -> dict[str, float]:
         return {k: cpu_seconds(p.pid) for k, p in self.procs.items()}
