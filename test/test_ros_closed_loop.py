@@ -64,7 +64,12 @@ def test_realtime_adftsmc2_reaches_setpoint_and_a_runtime_fault_is_estimated_and
         # The test's own subscriptions may match after the nodes started: wait for their first messages.
         h.client.wait_for(lambda: eta.last() is not None and fault.last() is not None, 10,
                           "eta_hat and fault_detected", procs=procs)
-        assert not fault.last() and abs(eta.last()) < 0.2
+        # The healthy plant: no alarm ever, and eta_hat near 0. Waited for, not read once: a loop
+        # stall as the test's own endpoints match (docs/ros.md, "Session 6": the driver inside Fast
+        # DDS's write for 333 ms) resets the controller with an ERROR, and its estimate then takes
+        # about a second to settle again.
+        h.client.wait_for(lambda: abs(eta.last()) < 0.2, 5, "eta_hat near 0 on the healthy plant", procs=procs)
+        assert True not in fault.messages()
         res = h.client.set_parameters("/driver", {"fault.eta": 1.0})[0]
         assert res.successful, res.reason
         h.client.wait_for(lambda: fault.last() is True, 20, "fault_detected", procs=procs)
