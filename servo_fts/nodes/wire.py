@@ -113,20 +113,6 @@ class _Writer:
         return at
 
 
-def encode_joint_state(sec: int, nanosec: int, name, position=(), velocity=(), effort=(),
-                       frame_id: str = "") -> bytes:
-    """Serialize a JointState to little-endian CDR, as rmw_fastrtps does."""
-    w = _Writer()
-    w.pack("iI", sec, nanosec)
-    w.string(frame_id)
-    w.length(len(name))
-    for n in name:
-        w.string(n)
-    for seq in (position, velocity, effort):
-        w.f64seq(seq)
-    return bytes(w.buf)
-
-
 FIELDS = ("position", "velocity", "effort")
 
 
@@ -147,7 +133,6 @@ class OneJointEncoder:
         w.length(1)
         w.string(joint)
         at = {f: w.f64seq([0.0] if f in fields else []) for f in FIELDS}
-        self.joint = joint
         self._name = (joint,)
         self.offsets = tuple(at[f] if f in fields else None for f in FIELDS)  # buffer offset per field
         self._value_at = tuple(at[f] for f in FIELDS if f in fields)
