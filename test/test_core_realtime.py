@@ -28,6 +28,7 @@ from servo_fts.core.gainsets import GAIN_SETS, load_gain_set
 from servo_fts.core.laws import LAW_NAMES
 from servo_fts.core.plant import RPM_PER_RAD_S, PMSParams, PMSPlant, SpeedSensor, discretize
 from servo_fts.core.supervisor import (
+    CommandAck,
     LossOfControlDetector,
     Mode,
     SupervisedController,
@@ -150,6 +151,69 @@ def test_detector_reversal_and_held_saturation():
     assert verdicts[-1].lost and "saturated" in verdicts[-1].reason
     bang = LossOfControlDetector(SupervisorParams(saturation_s=0.5))
     assert not any(bang.update(k * 1e-3, 1200.0, 1200.0, 2.5 * (-1) ** k, 0.0, 2.5).lost for k in range(2000))
+
+
+def deaf_then_obeying(law: str, deaf_s: float, ack: CommandAck, seconds: float = 5.0, r: float = 1000.0):
+    """Run a supervised law on a driver that applies none of its commands for deaf_s, then all.
+
+    A driver DDS matches late; the loop as the controller node runs it, with a CommandAck.
+    """
+    be = SimBackend(dt=1e-3, seed=0)
+    sc = SupervisedController(SpeedController(ControllerConfig(law, 2.5, 1e-3), RETUNED[law]), "pi", RETUNED["pi"])
+    sample, sent, held, why = be.read(), [], [], ""
+    for k in range(round(seconds * 1e3)):
+        t = k * 1e-3
+        if np.isfinite(sample.velocity):
+            ack.applied(t, sample.applied_voltage)
+        hold = ack.holding(t)
+        out = sc.step(t, sample.velocity * RPM_PER_RAD_S, r, None, hold=hold)
+        u = 0.0 if sc.mode == Mode.STOPPED else out.u
+        why = why or ack.commanded(t, u)
+        if why and sc.mode != Mode.STOPPED:
+            sc.stop(t, why)
+            u = 0.0
+        sent.append(u)
+        held.append(hold)
+        sample = be.step(0.0 if t < deaf_s else u)
+    return sc, np.array(sent), np.array(held), be.plant.speed_rpm, why
+
+
+@pytest.mark.parametrize("law", ["pi", "adftsmc2", "smc_sign"])
+def test_a_driver_that_applies_nothing_yet_holds_the_law_instead_of_tripping_the_supervisor(law):
+    # 3 s deaf: beyond the supervisor's 2 s saturation_s, which without the hold latches 0 V.
+    sc, sent, held, w, why = deaf_then_obeying(law, 3.0, CommandAck(timeout_s=10.0))
+    assert sc.mode == Mode.PRIMARY and not sc.supervisor.events and not why
+    assert not held[:20].any() and held[25:3000].all()  # on hold after the 20 ms grace, while deaf
+    assert np.all(np.abs(sent[25:3000]) >= 0.1)  # the commands still go out (how the driver is found)
+    assert not held[3010:].any()
+    assert abs(w - 1000.0) < 20.0  # the law started afresh when its commands arrived: reaches it
+
+
+def test_without_the_hold_the_same_late_driver_is_taken_for_lost_control():
+    """The failure the hold exists for (a fresh-clone run of test_killed_driver_is_picked_up_again)."""
+    sc, _, held, _, _ = deaf_then_obeying("pi", 3.0, CommandAck(timeout_s=2e9, grace_s=1e9, min_volts=1e9))
+    assert not held.any() and sc.mode == Mode.STOPPED and "saturated" in sc.supervisor.reason
+
+
+def test_a_driver_that_never_applies_a_command_stops_the_controller_saying_so():
+    sc, sent, _, _, why = deaf_then_obeying("adftsmc2", 1e9, CommandAck(timeout_s=1.0))
+    assert sc.mode == Mode.STOPPED and not sc.supervisor.lost_control
+    assert why.startswith("the driver applied none of the commands for 1.0 s") and sc.supervisor.reason == why
+    k = int(np.argmax(sent == 0.0))
+    assert 1000 <= k <= 1002 and np.all(sent[k:] == 0.0)  # 1 s after the first command, then 0 V for good
+
+
+def test_command_ack_lets_lock_step_and_a_driver_without_effort_alone():
+    ack = CommandAck()
+    assert ack.commanded(0.0, 2.5) == "" and ack.applied(1e-3, 2.5) == pytest.approx(1e-3)  # next sample
+    assert not ack.holding(1.0) and not ack.waiting
+    ack.arm()
+    ack.commanded(0.0, 2.5)
+    assert ack.applied(1e-3, float("nan")) == 0.0 and not ack.holding(1.0)  # no effort: no telling, no hold
+    ack.arm()
+    assert ack.commanded(0.0, 0.05) == "" and not ack.holding(5.0)  # below min_volts: no evidence
+    with pytest.raises(ValueError, match="command_ack_timeout"):
+        CommandAck(timeout_s=0.01)
 
 
 @pytest.mark.parametrize("law", LAW_NAMES)

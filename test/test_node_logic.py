@@ -26,12 +26,14 @@ import types
 
 import numpy as np
 import pytest
+from rclpy.exceptions import InvalidParameterValueException
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from servo_fts.core.plant import RPM_PER_RAD_S
 from servo_fts.core.supervisor import Mode
+from servo_fts.nodes import msgs
 from servo_fts.nodes.msgs import ERROR, JOINT_NAME, SIGNAL_QOS, signals_dict, stamp
 
 
@@ -211,6 +213,65 @@ def test_unstable_gains_are_refused_and_the_fallback_catches_a_law_that_loses_co
     assert node.set_parameters([Parameter("controller_type", value="adftsmc2")])[0].successful
     f.step()
     assert node.sc.mode == Mode.PRIMARY and node.sc.ctrl.name == "adftsmc2"
+    node.destroy_node()
+
+
+class DeafFeeder(Feeder):
+    """A driver that applies none of the controller's commands (0 V) until `obey` is set."""
+
+    obey = False
+
+    def step(self, **kw) -> float:
+        self.node._on_joint_states(self.msg(**kw))
+        u = self.node._last_u
+        self.sample = self.be.step(u if self.obey else 0.0)
+        return u
+
+
+def controller_status(node, monkeypatch):
+    sent = []
+    monkeypatch.setattr(node.pub_diag, "publish", lambda arr: sent.append(arr))
+    node._publish_diagnostics()
+    return next(s for s in sent[-1].status if s.name == "servo_fts: controller")
+
+
+def test_a_driver_found_late_puts_the_law_on_hold_not_out_of_control(ctx, monkeypatch):
+    """Run the controller node on a driver that applies nothing for 3 s (found late by DDS).
+
+    WARN and on hold, no loss of control (pi has no fallback: it would latch 0 V), then control.
+    """
+    node = controller(ctx, controller_type="pi")
+    f = DeafFeeder(node)
+    f.run(3.0)
+    assert node.sc.mode == Mode.PRIMARY and not node.sc.supervisor.events
+    assert node._held and abs(node._last_u) > 1.0  # still commanding
+    st = controller_status(node, monkeypatch)
+    assert st.level == bytes([msgs.WARN]), st.message
+    assert st.message.startswith("law on hold: the driver has applied none of the commands for 3."), st.message
+    f.obey = True
+    f.run(1.5)
+    assert not node._held and node.sc.mode == Mode.PRIMARY
+    assert abs(speed(f) - 1000.0) < 20.0
+    assert controller_status(node, monkeypatch).level == bytes([msgs.OK])
+    node.destroy_node()
+
+
+def test_a_driver_that_never_applies_a_command_stops_the_controller_until_a_law_is_chosen(ctx, monkeypatch):
+    node = controller(ctx, controller_type="adftsmc2", command_ack_timeout=0.5)
+    f = DeafFeeder(node)
+    f.run(1.0)
+    assert node.sc.mode == Mode.STOPPED and node._last_u == 0.0
+    st = controller_status(node, monkeypatch)
+    assert st.level == bytes([ERROR]) and st.message.startswith(
+        "stopped at 0 V: the driver applied none of the commands for 0.5 s"), st.message
+    f.obey = True
+    f.run(0.5)
+    assert node.sc.mode == Mode.STOPPED and node._last_u == 0.0  # latched: nothing moves unasked
+    assert node.set_parameters([Parameter("controller_type", value="adftsmc2")])[0].successful
+    f.run(2.0)
+    assert node.sc.mode == Mode.PRIMARY and abs(speed(f) - 1000.0) < 20.0
+    with pytest.raises(InvalidParameterValueException, match="command_ack_timeout out of range"):
+        controller(ctx, command_ack_timeout=0.01)
     node.destroy_node()
 
 

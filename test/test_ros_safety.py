@@ -18,6 +18,7 @@ import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.qos import qos_profile_sensor_data
 from ros_harness import InProcessDriver, RosHarness, level, speed_rpm, statuses, values
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -109,6 +110,41 @@ def test_killed_driver_is_picked_up_again_without_restarting_the_controller(tmp_
         h.client.wait_for(lambda: statuses(diag, CTRL_DIAG) and level(statuses(diag, CTRL_DIAG)[-1]) == OK, 5, "OK")
         assert ctrl.alive()
         assert "feedback restored" in ctrl.output()
+        # A restarted driver that DDS matches seconds late is waited for, not taken for lost control.
+        assert "loss of control" not in ctrl.output()
+
+
+def test_a_driver_that_gets_no_command_holds_the_law_then_stops_it_saying_why(tmp_path):
+    """Real time, real processes: the controller's voltage_command writer is best effort and the
+    driver's reader reliable, so they never match and the driver applies 0 V all along (a driver
+    DDS never finds). The controller must say so -- WARN on hold, then ERROR and 0 V after
+    command_ack_timeout -- not call it a law out of control, and the motor never moves.
+    """
+    with RosHarness(tmp_path) as h:
+        drv = h.start("driver", installed=False)
+        ctrl = h.start("controller", {"controller_type": "pi", "setpoint_rpm": 1000.0, "command_ack_timeout": 3.0,
+                                      "diagnostics_period_s": 0.1,
+                                      "qos_overrides./voltage_command.publisher.reliability": "best_effort"},
+                       installed=False)
+        js = h.client.subscribe("/joint_states", JointState, transform=speed_rpm)
+        cmd = h.client.subscribe("/voltage_command", JointState, qos=qos_profile_sensor_data,
+                                 transform=lambda m: m.effort[0])
+        diag = h.client.subscribe("/diagnostics", DiagnosticArray)
+        ctl = lambda: statuses(diag, CTRL_DIAG)  # noqa: E731
+        h.client.wait_for(lambda: any(s.message.startswith("law on hold") for s in ctl()), 20, "WARN on hold",
+                          procs=[drv, ctrl])
+        held = next(s for s in ctl() if s.message.startswith("law on hold"))
+        assert level(held) == 1 and values(held)["supervisor"] == "primary"
+        h.client.wait_for(lambda: any(level(s) == ERROR for s in ctl()), 10, "ERROR", procs=[drv, ctrl])
+        err = next(s for s in ctl() if level(s) == ERROR)
+        assert err.message.startswith("stopped at 0 V: the driver applied none of the commands for 3."), err.message
+        assert not any("lost control" in s.message for s in ctl())
+        assert any(abs(u) > 1.0 for u in cmd.messages()), "the law commanded while on hold"
+        t_err = time.monotonic()
+        h.client.wait_for(lambda: len([1 for t, _ in cmd.items() if t > t_err + 0.2]) > 20, 5, "commands after")
+        assert all(u == 0.0 for t, u in cmd.items() if t > t_err + 0.2)
+        assert max(abs(w) for w in js.messages()) < 5.0  # the motor never moved
+        assert "the driver applied none of the commands" in ctrl.output()
 
 
 DRV_DIAG = "servo_fts: driver"

@@ -37,6 +37,10 @@ e = y - r (rpm) and u the limited output (V):
 
 Units are stated per field; defaults are chosen from the retuned laws' largest healthy
 transients (a 0 -> 1800 rpm start saturates for about 0.3 s, error always shrinking).
+
+None of this is evidence while the commands reach no motor: after a (re)start, until the
+driver reports one applied, `CommandAck` puts the law on hold instead (a driver found late by
+DDS discovery is not a law out of control), and stops it, saying so, if none ever is.
 """
 
 from __future__ import annotations
@@ -165,6 +169,7 @@ class Supervisor:
         self.has_fallback = has_fallback
         self.mode = Mode.PRIMARY
         self.reason = ""
+        self.lost_control = False  # the mode was set by a loss-of-control verdict (else by `stop`)
         self.events: list[tuple[float, Mode, str]] = []
 
     def rearm(self, has_fallback: bool | None = None) -> None:
@@ -173,6 +178,15 @@ class Supervisor:
             self.has_fallback = has_fallback
         self.mode = Mode.PRIMARY
         self.reason = ""
+        self.lost_control = False
+        self.detector.reset()
+
+    def stop(self, t: float, reason: str) -> None:
+        """Go to STOPPED (0 V until `rearm`) for `reason`."""
+        self.mode = Mode.STOPPED
+        self.reason = reason
+        self.lost_control = False
+        self.events.append((t, self.mode, reason))
         self.detector.reset()
 
     def update(self, t: float, y: float, r: float, u: float, s: float, u_limit: float) -> Mode | None:
@@ -184,9 +198,71 @@ class Supervisor:
             return None
         self.mode = Mode.FALLBACK if (self.mode == Mode.PRIMARY and self.has_fallback) else Mode.STOPPED
         self.reason = verdict.reason
+        self.lost_control = True
         self.events.append((t, self.mode, verdict.reason))
         self.detector.reset()
         return self.mode
+
+
+class CommandAck:
+    """Whether the driver applies the commands yet, after the controller (re)started on it.
+
+    A driver that DDS discovery finds late (a restart: 2-3 s measured on this machine, docs/ros.md
+    "a restarted driver found late") applies 0 V while the law already commands. A law stepped on
+    that open loop winds up, and its supervisor sees a saturation held or an error growing: loss
+    of control, and a latched 0 V, that is no fault of the law. So, from `arm` (activation, a new
+    driver, feedback back after a trip) until the driver reports a nonzero applied voltage
+    (joint_states effort), a command of at least `min_volts` that is not applied within `grace_s`
+    of sample time puts the law on hold: `holding(t)` is true and the law starts afresh each
+    sample, gathering no loss-of-control evidence. A driver that applies none for
+    `timeout_s` while the law commands is not taking commands: `update` says why, once.
+
+    In lock-step the driver applies each command before the next sample, so it never holds.
+    """
+
+    def __init__(self, timeout_s: float = 10.0, grace_s: float = 0.02, min_volts: float = 0.1):
+        if not (math.isfinite(timeout_s) and timeout_s > grace_s >= 0.0):
+            raise ValueError(f"command_ack_timeout: must be a time in s above {grace_s:g} s, got {timeout_s!r}")
+        self.timeout_s, self.grace_s, self.min_volts = timeout_s, grace_s, min_volts
+        self.arm()
+
+    def arm(self) -> None:
+        self.waiting = True  # no command of this start seen applied yet
+        self.since = math.nan  # sample time of the first unanswered command >= min_volts
+        self.expired = False
+
+    def applied(self, t: float, applied_v: float) -> float | None:
+        """Take a valid sample's applied voltage; return the seconds waited if it acknowledges the commands.
+
+        NaN: the driver does not report it, so there is no telling and no hold. None: still
+        waiting, or no longer waiting before this sample.
+        """
+        if not self.waiting or applied_v == 0.0:
+            return None
+        self.waiting = False
+        return 0.0 if math.isnan(self.since) or math.isnan(applied_v) else t - self.since
+
+    def holding(self, t: float) -> bool:
+        """Return whether the law is on hold at sample time t: a command unanswered for grace_s."""
+        return self.waiting and not self.expired and t - self.since >= self.grace_s  # False while since is NaN
+
+    def commanded(self, t: float, u: float) -> str:
+        """Take the command sent for sample time t; return '' or, once, why the driver takes none."""
+        if not self.waiting or self.expired:
+            return ""
+        if math.isnan(self.since):
+            if abs(u) >= self.min_volts:
+                self.since = t
+            return ""
+        waited = t - self.since
+        if waited > self.timeout_s:
+            self.expired = True
+            return (f"the driver applied none of the commands for {waited:.1f} s (joint_states effort 0 V, "
+                    f"commanding {u:+.2f} V; command_ack_timeout {self.timeout_s:g} s)")
+        return ""
+
+    def __repr__(self) -> str:
+        return f"CommandAck(waiting={self.waiting}, since={self.since}, expired={self.expired})"
 
 
 class SupervisedController:
@@ -213,7 +289,22 @@ class SupervisedController:
         """Return the configured law was chosen again (a parameter change, an activation)."""
         self.supervisor.rearm(self._has_fallback())
 
-    def step(self, t: float, y_rpm: float, r_rpm: float, dt: float | None = None) -> ControlOutput:
+    def stop(self, t: float, reason: str) -> None:
+        """0 V until a person chooses a law again, for a reason that is not the law's (`CommandAck`)."""
+        self.supervisor.stop(t, reason)
+        self.ctrl.u_last = 0.0
+
+    def step(self, t: float, y_rpm: float, r_rpm: float, dt: float | None = None,
+             hold: bool = False) -> ControlOutput:
+        """Step one sample.
+
+        With `hold` (the output reaches no motor yet, `CommandAck`) the law starts afresh from
+        this sample, and nothing of it counts as evidence of lost control.
+        """
+        if hold and self.supervisor.mode != Mode.STOPPED:
+            self.ctrl.reset()
+            self.supervisor.detector.reset()
+            return self.ctrl.step(y_rpm, r_rpm, None)
         if self.supervisor.mode == Mode.STOPPED:
             out = self.ctrl.step(y_rpm, r_rpm, dt)  # keeps the estimator states current for a restart
             self.ctrl.u_last = 0.0

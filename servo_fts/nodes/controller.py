@@ -44,6 +44,10 @@ Each sample, in order (counted, on /diagnostics):
    consecutive mutually consistent samples are taken as the new level (a sensor bias fault).
 5. the law runs over the measured interval (sample stamps), under the supervisor: loss of control
    -> the fallback law (default pi), ERROR; the fallback too -> 0 V until a law is chosen again.
+   After a start, a new driver or feedback restored, until the driver reports a command applied
+   (effort != 0), the law is on hold (WARN): it starts afresh each sample and gathers no evidence
+   of lost control, so a driver that DDS matches seconds late is not taken for a law out of
+   control; command_ack_timeout of that -> 0 V, ERROR (servo_fts.core.supervisor.CommandAck).
 No valid feedback for feedback_timeout (steady clock) -> 0 V published from a timer and ERROR; in
 sim time (lock-step) ERROR only (an extra command would be an extra plant step).
 """
@@ -68,7 +72,14 @@ from servo_fts.core.differentiator import DifferentiatorParams
 from servo_fts.core.gainsets import GAIN_SETS, gain_set_path, load_gain_set, read_params_file
 from servo_fts.core.laws import LAW_NAMES, LAWS, make_gains, make_law
 from servo_fts.core.plant import RPM_PER_RAD_S, PMSParams
-from servo_fts.core.supervisor import Mode, SupervisedController, SupervisorParams, check_gains, driven_variable
+from servo_fts.core.supervisor import (
+    CommandAck,
+    Mode,
+    SupervisedController,
+    SupervisorParams,
+    check_gains,
+    driven_variable,
+)
 from servo_fts.core.timing import AgeStats, LoopTiming, TimingParams
 from servo_fts.nodes import msgs, wire
 from servo_fts.nodes.params import ManagedNode, declare, declare_dataclass, descriptor, finite
@@ -195,6 +206,12 @@ class ControllerNode(ManagedNode):
         self.max_step = declare(self, "max_step_rpm", 50.0, descriptor(
             "noise allowance on top of max_rate_rpm_s x interval [rpm]", P.PARAMETER_DOUBLE, 0.0, 1e4,
             read_only=True))
+        ack_timeout = declare(self, "command_ack_timeout", 10.0, descriptor(
+            "after a start, a new driver or feedback restored: the law is on hold while the driver reports "
+            "0 V applied to a command of >= 0.1 V (a driver DDS has not matched yet, measured 2-3 s); this "
+            "long on hold -> 0 V and ERROR until the law is chosen again [s]", P.PARAMETER_DOUBLE, 0.05, 600.0,
+            read_only=True))
+        self.ack = CommandAck(float(ack_timeout))  # raises naming it
         self.reacquire = declare(self, "reacquire_samples", 20, descriptor(
             "consecutive mutually consistent samples that are accepted as a new level", P.PARAMETER_INTEGER,
             read_only=True))
@@ -258,6 +275,7 @@ class ControllerNode(ManagedNode):
         self._started = False
         self._zeroed = False
         self._handover = False  # activate: seed from the next sample's speed and applied voltage
+        self._held = False  # the law was on hold (self.ack) at the last sample
         self._settled_at = 0.0  # sample time since which the estimator has run undisturbed
         self._ok_y: float | None = None  # last accepted speed (rpm) and its time
         self._ok_t = 0.0
@@ -311,6 +329,7 @@ class ControllerNode(ManagedNode):
         self._last_stamp = self._last_t = self._stepped_t = None
         self._handover = True
         self._pending_rearm = True
+        self.ack.arm()
         self.tripped = False
         self.active = True
         self.lifecycle = "active"
@@ -386,6 +405,8 @@ class ControllerNode(ManagedNode):
             if self.sc.mode != Mode.PRIMARY and self.sc.ctrl.name != self.config.law:
                 self.sc.ctrl.switch(self.config.law, self.config.gains[self.config.law])
             self.sc.rearm()
+            if self.ack.expired:
+                self.ack.arm()  # stopped for commands never applied: wait for the driver afresh
 
     # -- the loop ---------------------------------------------------------------------------------
     def _on_setpoint(self, msg: Float64) -> None:
@@ -479,6 +500,7 @@ class ControllerNode(ManagedNode):
             return
         if math.isfinite(y) and self.tripped:
             self.tripped = False
+            self.ack.arm()
             if self._zeroed or not sim:
                 self._reset("feedback restored: controller reset, resuming")
             else:
@@ -486,8 +508,17 @@ class ControllerNode(ManagedNode):
             self._zeroed = False
         if self._handover and math.isfinite(y):
             self._start_from(y, applied)
+        waited = self.ack.applied(t, applied) if math.isfinite(y) else None
+        if waited is not None and waited >= self.ack.grace_s:
+            self.get_logger().info(f"the driver applies the commands after {waited:.2f} s: law off hold, resuming")
+        hold = self.ack.holding(t)
+        if hold and not self._held:
+            self.get_logger().warning(
+                f"the driver applies 0 V {t - self.ack.since:.3f} s after a command of >= {self.ack.min_volts:g} V "
+                "(a driver DDS has not matched yet?): law on hold, its commands still sent")
+        self._held = hold
         try:
-            out = self.sc.step(t, y, self.setpoint, dt)
+            out = self.sc.step(t, y, self.setpoint, dt, hold=hold)
         except (ArithmeticError, ValueError) as exc:
             self.get_logger().error(f"control step failed ({exc}): 0 V, controller reset")
             self._reset("")
@@ -507,6 +538,12 @@ class ControllerNode(ManagedNode):
                                     + (f"fallback to {self.sc.ctrl.name}" if mode == Mode.FALLBACK else "0 V"))
             self._publish_diagnostics()
         u = 0.0 if (self.tripped or self.ambiguous or mode == Mode.STOPPED) else self._safe(out.u)
+        why = self.ack.commanded(t, u) if mode != Mode.STOPPED else ""
+        if why:
+            self.sc.stop(t, why)
+            mode, u = Mode.STOPPED, 0.0
+            self.get_logger().error(f"{why}: 0 V until a law is chosen again")
+            self._publish_diagnostics()
         if self.tripped:
             self._zeroed = True
         self._last_u = u
@@ -555,6 +592,7 @@ class ControllerNode(ManagedNode):
 
     def _restart(self) -> None:
         self._reset("sample time went back: a new driver; controller reset")
+        self.ack.arm()
         self._ok_y = None
         self._last_stamp = self._last_t = self._stepped_t = None
 
@@ -638,12 +676,18 @@ class ControllerNode(ManagedNode):
             if self._sim_time():
                 message = f"no feedback (none valid) for {silent:.2f} s (sim time: no 0 V published)"
         elif mode == Mode.STOPPED:
-            level, message = msgs.ERROR, f"stopped at 0 V: the fallback lost control too ({self.sc.supervisor.reason})"
+            sup = self.sc.supervisor
+            cause = ("" if not sup.lost_control else "the fallback lost control too: " if self.config.fallback
+                     and self.config.fallback != self.config.law else f"{self.config.law} lost control, no fallback: ")
+            level, message = msgs.ERROR, f"stopped at 0 V: {cause}{sup.reason}"
         elif mode == Mode.FALLBACK:
             level, message = msgs.ERROR, (f"{self.config.law} lost control ({self.sc.supervisor.reason}): running "
                                           f"fallback {self.sc.ctrl.name}")
         elif not self._started:
             level, message = msgs.WARN, "waiting for joint_states"
+        elif self._held:
+            level, message = msgs.WARN, (f"law on hold: the driver has applied none of the commands for "
+                                         f"{self._last_t - self.ack.since:.2f} s")
         elif self.c["implausible"] and self._ok_y is not None and self.c["steps"] and silent > 0.05:
             level, message = msgs.WARN, "holding: implausible measurements"
         else:
