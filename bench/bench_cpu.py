@@ -488,7 +488,9 @@ def main() -> None:
         lease.release()
     lines = [
         f"Machine: {platform.node()} {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
-        f"RMW {os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp (default)')}, 1 kHz, {args.duration:g} s windows "
+        f"RMW {os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp (default)')}, DDS profile "
+        f"{os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') or 'config/fastdds_profile.xml (servo_fts default)'} "
+        f"(every process, bare pair included), 1 kHz, {args.duration:g} s windows "
         f"after {args.warmup:g} s warm-up; load average (1 min) during the run: "
         f"{min(loads):.2f}-{max(loads):.2f}.",
         "",

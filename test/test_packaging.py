@@ -182,7 +182,7 @@ def test_setup_py_installs_launch_files_and_has_no_tests_require():
     assert "tests_require" not in call  # deprecated by setuptools
     data = ast.unparse(call["data_files"])
     assert "('share/' + package_name + '/launch', glob('launch/*.launch.py'))" in data
-    assert "('share/' + package_name + '/config', glob('config/*.yaml'))" in data
+    assert "('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.xml'))" in data
     assert sorted(p.name for p in (ROOT / "launch").glob("*.launch.py")) == ["rig.launch.py", "sim.launch.py"]
 
 
@@ -190,7 +190,8 @@ def test_colcon_install_has_the_launch_files():
     share = ROOT / "install" / "servo_fts" / "share" / "servo_fts"
     if not share.is_dir():
         pytest.skip("no colcon install here (scripts/setup_env.sh builds one)")
-    for f in ("launch/sim.launch.py", "launch/rig.launch.py", "config/analyzers.yaml", "package.xml"):
+    for f in ("launch/sim.launch.py", "launch/rig.launch.py", "config/analyzers.yaml", "config/fastdds_profile.xml",
+              "package.xml"):
         assert (share / f).is_file(), f"{f} not installed: re-run scripts/setup_env.sh"
 
 

@@ -154,11 +154,12 @@ def main(args: list[str] | None = None) -> None:
         commands = {i: process_command(s, base) for i, s in enumerate(described.nodes) if s.factory is None}
     except (ValueError, FileNotFoundError) as exc:
         _fail(str(exc))
-    from servo_fts.nodes.runtime import one_line, spin
+    from servo_fts.nodes.runtime import one_line, spin, use_dds_profile
 
     with tempfile.TemporaryDirectory(prefix="servo_fts_bringup_") as tmp:
         ours = ros_arguments(described, base, Path(tmp) / "parameters.yaml")
         # Ours first and closed with "--": the user's own --ros-args come later and win.
+        use_dds_profile()  # before rclpy.init; the children inherit the choice
         try:
             rclpy.init(args=[argv[0], "--ros-args", *ours, "--", *ros],
                        signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)

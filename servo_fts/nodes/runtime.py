@@ -138,8 +138,41 @@ def spin(nodes: Sequence, multithreaded: bool = False) -> None:
         rclpy.try_shutdown()
 
 
+DDS_PROFILE_FILE = "fastdds_profile.xml"  # in config/: docs/ros.md, "The Fast DDS writer profile"
+DDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"  # the variable Fast DDS 2.x reads
+_USER_PROFILE = (DDS_PROFILE_ENV, "FASTDDS_DEFAULT_PROFILES_FILE")
+_FASTDDS_RMWS = ("rmw_fastrtps_cpp", "rmw_fastrtps_dynamic_cpp")
+
+
+def use_dds_profile(cwd: str | None = None) -> str:
+    """Point Fast DDS at the package's writer profile, unless the user chose one; return why, in a line.
+
+    Before rclpy.init (Fast DDS reads the variable when the first participant is made). A
+    profile the user chose -- the variable set, or Fast DDS's DEFAULT_FASTRTPS_PROFILES.xml in
+    the working directory -- or another RMW leaves everything as it is.
+    """
+    rmw = os.environ.get("RMW_IMPLEMENTATION") or _FASTDDS_RMWS[0]
+    if rmw not in _FASTDDS_RMWS:
+        return f"DDS profile: none ({rmw})"
+    for name in _USER_PROFILE:
+        if os.environ.get(name):
+            return f"DDS profile: {os.environ[name]} (from {name})"
+    if os.path.exists(os.path.join(cwd or os.getcwd(), "DEFAULT_FASTRTPS_PROFILES.xml")):
+        return "DDS profile: DEFAULT_FASTRTPS_PROFILES.xml of the working directory"
+    from servo_fts.core.gainsets import config_dir
+
+    try:
+        path = config_dir() / DDS_PROFILE_FILE
+    except FileNotFoundError:
+        return "DDS profile: none (no config directory)"
+    if not path.is_file():
+        return f"DDS profile: none ({path} missing)"
+    os.environ[DDS_PROFILE_ENV] = str(path)
+    return f"DDS profile: {path} (servo_fts's; set {DDS_PROFILE_ENV} to use your own)"
+
+
 def init(args: Sequence[str] | None, own_options: Sequence[str] = ()) -> list[str]:
-    """rclpy.init with our signal handling; returns the non-ROS arguments. Raises UserError."""
+    """rclpy.init with our signal handling and DDS profile; returns the non-ROS arguments. Raises UserError."""
     argv = list(sys.argv if args is None else args)
     try:
         extra = remove_ros_args(argv)[1:]
@@ -148,11 +181,16 @@ def init(args: Sequence[str] | None, own_options: Sequence[str] = ()) -> list[st
     unknown = [a for a in extra if a not in own_options]
     if unknown:
         raise UserError(f"unknown option {unknown[0]!r} (ROS arguments go after --ros-args)")
+    global DDS_PROFILE
+    DDS_PROFILE = use_dds_profile()
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # _rclpy.RCLError: bad --ros-args or params file
         raise UserError(f"cannot parse the ROS arguments: {one_line(exc)}") from None
     return extra
+
+
+DDS_PROFILE = ""  # what `init` chose (use_dds_profile's line), for a node's start-up log
 
 
 class UserError(Exception):
@@ -180,6 +218,8 @@ def run_node(factory: Callable[[], object], args: Sequence[str] | None = None) -
         print(f"error: {one_line(exc)}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    if DDS_PROFILE:
+        node.get_logger().info(DDS_PROFILE)
     realtime = getattr(node, "apply_realtime", None)
     if realtime is not None:
         realtime()

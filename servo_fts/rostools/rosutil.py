@@ -51,8 +51,11 @@ def init_ros(args: list[str] | None = None) -> None:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
+    from servo_fts.nodes.runtime import use_dds_profile
+
     if rclpy.ok():
         return
+    use_dds_profile()
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # rclpy raises its RCLError (not exported) for bad --ros-args
