@@ -256,6 +256,19 @@ def test_a_driver_found_late_puts_the_law_on_hold_not_out_of_control(ctx, monkey
     node.destroy_node()
 
 
+def test_an_estimate_of_a_law_on_hold_is_not_called_valid(ctx, monkeypatch):
+    node = controller(ctx, controller_type="adftsmc2", signals_batch=1)
+    rows = _published_rows(node, monkeypatch)
+    f = DeafFeeder(node)
+    f.run(1.5)  # on hold from 20 ms: ETA_SETTLE_S (0.5 s) passes, but the law restarts every sample
+    assert node._held and not any(r["eta_valid"] for r in rows)
+    f.obey = True
+    f.run(2.0)
+    valid = [r["t_sample"] for r in rows if r["eta_valid"]]
+    assert valid and valid[0] >= 1.5 + 0.5  # valid only once the law has run 0.5 s off hold
+    node.destroy_node()
+
+
 def test_a_driver_that_never_applies_a_command_stops_the_controller_until_a_law_is_chosen(ctx, monkeypatch):
     node = controller(ctx, controller_type="adftsmc2", command_ack_timeout=0.5)
     f = DeafFeeder(node)

@@ -215,7 +215,7 @@ class CommandAck:
     (joint_states effort), a command of at least `min_volts` that is not applied within `grace_s`
     of sample time puts the law on hold: `holding(t)` is true and the law starts afresh each
     sample, gathering no loss-of-control evidence. A driver that applies none for
-    `timeout_s` while the law commands is not taking commands: `update` says why, once.
+    `timeout_s` while the law commands is not taking commands: `commanded` says why, once.
 
     In lock-step the driver applies each command before the next sample, so it never holds.
     """

@@ -547,7 +547,9 @@ class ControllerNode(ManagedNode):
         if self.tripped:
             self._zeroed = True
         self._last_u = u
-        if out.valid and self._settled_at == math.inf:
+        if hold:
+            self._settled_at = math.inf  # a law restarted every sample estimates nothing yet
+        elif out.valid and self._settled_at == math.inf:
             self._settled_at = t
         eta_valid = (self.sc.ctrl.law.has_estimator and mode == Mode.PRIMARY and not self.tripped
                      and not self.ambiguous and out.valid and t - self._settled_at >= ETA_SETTLE_S)

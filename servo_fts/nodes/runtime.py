@@ -138,13 +138,14 @@ def spin(nodes: Sequence, multithreaded: bool = False) -> None:
         rclpy.try_shutdown()
 
 
-DDS_PROFILE_FILE = "fastdds_profile.xml"  # in config/: docs/ros.md, "The Fast DDS writer profile"
+DDS_PROFILE_FILE = "fastdds_profile.xml"  # in config/: docs/ros.md, "CPU and executor", Session 7
 DDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"  # the variable Fast DDS 2.x reads
 _USER_PROFILE = (DDS_PROFILE_ENV, "FASTDDS_DEFAULT_PROFILES_FILE")
 _FASTDDS_RMWS = ("rmw_fastrtps_cpp", "rmw_fastrtps_dynamic_cpp")
+DDS_PROFILE = ""  # what `init` chose (use_dds_profile's line), for a node's start-up log
 
 
-def use_dds_profile(cwd: str | None = None) -> str:
+def use_dds_profile() -> str:
     """Point Fast DDS at the package's writer profile, unless the user chose one; return why, in a line.
 
     Before rclpy.init (Fast DDS reads the variable when the first participant is made). A
@@ -157,7 +158,7 @@ def use_dds_profile(cwd: str | None = None) -> str:
     for name in _USER_PROFILE:
         if os.environ.get(name):
             return f"DDS profile: {os.environ[name]} (from {name})"
-    if os.path.exists(os.path.join(cwd or os.getcwd(), "DEFAULT_FASTRTPS_PROFILES.xml")):
+    if os.path.exists("DEFAULT_FASTRTPS_PROFILES.xml"):  # Fast DDS looks in the working directory
         return "DDS profile: DEFAULT_FASTRTPS_PROFILES.xml of the working directory"
     from servo_fts.core.gainsets import config_dir
 
@@ -188,9 +189,6 @@ def init(args: Sequence[str] | None, own_options: Sequence[str] = ()) -> list[st
     except Exception as exc:  # _rclpy.RCLError: bad --ros-args or params file
         raise UserError(f"cannot parse the ROS arguments: {one_line(exc)}") from None
     return extra
-
-
-DDS_PROFILE = ""  # what `init` chose (use_dds_profile's line), for a node's start-up log
 
 
 class UserError(Exception):
