@@ -208,8 +208,9 @@ class ControllerNode(ManagedNode):
             read_only=True))
         ack_timeout = declare(self, "command_ack_timeout", 10.0, descriptor(
             "after a start, a new driver or feedback restored: the law is on hold while the driver reports "
-            "0 V applied to a command of >= 0.1 V (a driver DDS has not matched yet, measured 2-3 s); this "
-            "long on hold -> 0 V and ERROR until the law is chosen again [s]", P.PARAMETER_DOUBLE, 0.05, 600.0,
+            "0 V applied to a command of >= 0.1 V (a driver DDS has not matched yet, measured 2-3 s); a "
+            "command unapplied this long -> 0 V and ERROR until the law is chosen again [s]", P.PARAMETER_DOUBLE,
+            0.05, 600.0,
             read_only=True))
         self.ack = CommandAck(float(ack_timeout))  # raises naming it
         self.reacquire = declare(self, "reacquire_samples", 20, descriptor(
