@@ -316,7 +316,12 @@ def assert_stays_disarmed(emu, be, seconds=0.5):
     """Return the driver keeps commanding U, the bridge stays disarmed at 0 V, every sample says so."""
     samples = drive(be, seconds, min_steps=100)
     good = [s for s in samples if s.ok]
-    assert be.state == "up" and len(good) >= 0.5 * len(samples), be.health()
+    # The fields that say why a link went down, not the whole (truncated) health dict: a fresh
+    # clone once failed here with state "down" and nothing else readable.
+    h = be.health()
+    why = {k: h[k] for k in ("state", "last_error", "link_downs", "timeouts", "consecutive_failures",
+                             "failed_steps", "crc_errors", "reconnects", "max_rtt_ms")}
+    assert be.state == "up" and len(good) >= 0.5 * len(samples), (why, f"{len(good)}/{len(samples)} ok")
     assert all(s.applied_voltage == 0.0 for s in good)
     assert not emu.armed and emu.u_pms == 0.0
     assert be.health()["estop_latched"] == 1
