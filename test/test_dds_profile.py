@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import os
 import xml.etree.ElementTree as ET
 
 import pytest
@@ -49,25 +50,31 @@ def test_the_profile_is_one_default_writer_setting_nack_suppression_to_10_ms():
 
 def test_no_profile_chosen_gets_the_packages(clean_env):
     line = runtime.use_dds_profile()
-    assert runtime.os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(PROFILE)
+    assert os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(PROFILE)
     assert line == f"DDS profile: {PROFILE} (servo_fts's; set FASTRTPS_DEFAULT_PROFILES_FILE to use your own)"
 
 
-@pytest.mark.parametrize("name", ["FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"])
-def test_a_profile_the_user_chose_is_left_alone(clean_env, name, tmp_path):
-    clean_env.setenv(name, str(tmp_path / "mine.xml"))
-    assert runtime.use_dds_profile() == f"DDS profile: {tmp_path / 'mine.xml'} (from {name})"
-    assert runtime.os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE", "") in ("", str(tmp_path / "mine.xml"))
+def test_a_profile_the_user_chose_is_left_alone(clean_env, tmp_path):
+    clean_env.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", str(tmp_path / "mine.xml"))
+    assert runtime.use_dds_profile() == f"DDS profile: {tmp_path / 'mine.xml'} (from FASTRTPS_DEFAULT_PROFILES_FILE)"
+    assert os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(tmp_path / "mine.xml")
+
+
+def test_fast_dds_3s_variable_is_left_alone_and_reported_as_unread(clean_env, tmp_path):
+    clean_env.setenv("FASTDDS_DEFAULT_PROFILES_FILE", str(tmp_path / "mine.xml"))
+    line = runtime.use_dds_profile()
+    assert line.startswith("DDS profile: none (FASTDDS_DEFAULT_PROFILES_FILE is set") and "reads only" in line
+    assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in os.environ
 
 
 def test_fast_dds_own_default_file_and_other_rmws_are_left_alone(clean_env, tmp_path):
     (tmp_path / "DEFAULT_FASTRTPS_PROFILES.xml").write_text("<dds/>")
     assert "working directory" in runtime.use_dds_profile()
-    assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in runtime.os.environ
+    assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in os.environ
     (tmp_path / "DEFAULT_FASTRTPS_PROFILES.xml").unlink()
     clean_env.setenv("RMW_IMPLEMENTATION", "rmw_cyclonedds_cpp")
     assert runtime.use_dds_profile() == "DDS profile: none (rmw_cyclonedds_cpp)"
-    assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in runtime.os.environ
+    assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in os.environ
 
 
 def test_installed_nodes_load_the_installed_profile_and_fast_dds_parses_it(tmp_path):

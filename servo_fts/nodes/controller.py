@@ -680,8 +680,8 @@ class ControllerNode(ManagedNode):
                 message = f"no feedback (none valid) for {silent:.2f} s (sim time: no 0 V published)"
         elif mode == Mode.STOPPED:
             sup = self.sc.supervisor
-            cause = ("" if not sup.lost_control else "the fallback lost control too: " if self.config.fallback
-                     and self.config.fallback != self.config.law else f"{self.config.law} lost control, no fallback: ")
+            cause = ("" if not sup.lost_control else "the fallback lost control too: " if sup.has_fallback
+                     else f"{self.config.law} lost control, no fallback: ")
             level, message = msgs.ERROR, f"stopped at 0 V: {cause}{sup.reason}"
         elif mode == Mode.FALLBACK:
             level, message = msgs.ERROR, (f"{self.config.law} lost control ({self.sc.supervisor.reason}): running "

@@ -139,8 +139,8 @@ def spin(nodes: Sequence, multithreaded: bool = False) -> None:
 
 
 DDS_PROFILE_FILE = "fastdds_profile.xml"  # in config/: docs/ros.md, "CPU and executor", Session 7
-DDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"  # the variable Fast DDS 2.x reads
-_USER_PROFILE = (DDS_PROFILE_ENV, "FASTDDS_DEFAULT_PROFILES_FILE")
+DDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"  # the variable Fast DDS 2.x (Jazzy's 2.14) reads
+_FASTDDS3_ENV = "FASTDDS_DEFAULT_PROFILES_FILE"  # Fast DDS 3's name for it, which 2.x does not read
 _FASTDDS_RMWS = ("rmw_fastrtps_cpp", "rmw_fastrtps_dynamic_cpp")
 DDS_PROFILE = ""  # what `init` chose (use_dds_profile's line), for a node's start-up log
 
@@ -155,9 +155,11 @@ def use_dds_profile() -> str:
     rmw = os.environ.get("RMW_IMPLEMENTATION") or _FASTDDS_RMWS[0]
     if rmw not in _FASTDDS_RMWS:
         return f"DDS profile: none ({rmw})"
-    for name in _USER_PROFILE:
-        if os.environ.get(name):
-            return f"DDS profile: {os.environ[name]} (from {name})"
+    if os.environ.get(DDS_PROFILE_ENV):
+        return f"DDS profile: {os.environ[DDS_PROFILE_ENV]} (from {DDS_PROFILE_ENV})"
+    if os.environ.get(_FASTDDS3_ENV):  # the user's choice, kept; but say what Fast DDS 2.x makes of it
+        return (f"DDS profile: none ({_FASTDDS3_ENV} is set, so servo_fts's is not used, but Fast DDS 2.x "
+                f"reads only {DDS_PROFILE_ENV})")
     if os.path.exists("DEFAULT_FASTRTPS_PROFILES.xml"):  # Fast DDS looks in the working directory
         return "DDS profile: DEFAULT_FASTRTPS_PROFILES.xml of the working directory"
     from servo_fts.core.gainsets import config_dir
