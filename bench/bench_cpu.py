@@ -35,6 +35,12 @@ Phases, one after the other, same machine and DDS settings (own ROS_DOMAIN_ID, L
    a period is late when longer than 1.5 ms) over the window; the bare timer under the same load
    beside, from its own tick times (written at its stop). Self-counted, so a lagging bench
    process cannot make a loop look late.
+Placement: the nodes run with `cpu_affinity` as shipped ("auto": the highest CPU the process may
+use when it runs at SCHED_FIFO, else unpinned) unless `--cpu-affinity` says otherwise (`last`,
+`none`, a CPU list); the bare processes get the same setting (on the normal scheduler, so "auto"
+leaves them unpinned: plain rclpy). `--busy-cpus` pins the busy processes (`last`: onto the
+nodes' CPU, the worst case), `--rt-priority 0` runs the loop without SCHED_FIFO. The header says
+what each node reported in force (/diagnostics), not what was asked.
 With `--profile DIR`: py-spy (pip install py-spy) samples each node for the window (native
 frames included) and the samples are split into executor / (de)serialisation + DDS / our
 callbacks / diagnostics / BLAS threads / other (`classify`).
@@ -85,6 +91,7 @@ def bare_main(role: str) -> None:
 
     runtime.init([sys.argv[0]])
     node = rclpy.create_node(f"bare_{role}")
+    _place_like_the_nodes()
     if role == "pub":
         pub = node.create_publisher(Float64, "bare", 10)
         msg = Float64()
@@ -146,8 +153,20 @@ def _bare_loop(node, role: str) -> None:
         node.create_subscription(JointState, "bare_js", echo, msgs.CONTROL_QOS)
 
 
+def _place_like_the_nodes() -> None:
+    """Pin this bare process as the nodes pin theirs (`--cpu-affinity`), so the ratios compare like with like."""
+    from servo_fts.nodes.rt import allowed_cpus, parse_cpu_affinity, runs_fifo, set_affinity
+
+    set_affinity(parse_cpu_affinity(os.environ.get("BENCH_CPU_AFFINITY", "auto"), allowed_cpus(), runs_fifo()))
+
+
 def busy_main() -> None:
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    spec = os.environ.get("BENCH_BUSY_CPUS", "none")
+    if spec != "none":
+        from servo_fts.nodes.rt import allowed_cpus, parse_cpu_affinity, set_affinity
+
+        set_affinity(parse_cpu_affinity(spec, allowed_cpus()))
     x = 0
     while True:
         x = (x * 1103515245 + 12345) & 0xFFFFFFFF
@@ -216,8 +235,13 @@ def _wait(seconds: float, spin=None) -> None:
             spin(min(0.1, max(0.0, end - time.monotonic())))
 
 
+NODE_ARGS: list[str] = []  # from --cpu-affinity, for every node
+RT_ARGS: list[str] = []  # from --rt-priority, for the nodes that have one (not eta_monitor)
+
+
 def node_cmd(name: str) -> list[str]:
-    return [sys.executable, "-m", f"servo_fts.nodes.{name}", "--ros-args", *NODES[name]]
+    rt = RT_ARGS if name in ("driver", "controller") else []
+    return [sys.executable, "-m", f"servo_fts.nodes.{name}", "--ros-args", *NODES[name], *NODE_ARGS, *rt]
 
 
 def bare_cmd(role: str) -> list[str]:
@@ -285,6 +309,19 @@ class Listener:
         periods = float(vb["periods"]) - float(va["periods"])
         late = float(vb["late_periods"]) - float(va["late_periods"])
         return {"on_time": 1.0 - late / periods if periods > 0 else float("nan"), "rate_hz": periods / (tb - ta)}
+
+    def last_value(self, name: str, key: str) -> str:
+        rows = [v[key] for _, v, _ in self.diag.get(name, []) if key in v]
+        return rows[-1] if rows else "(not reported)"
+
+    def placement(self) -> str:
+        """Return what each node reports in force: its CPUs and scheduler (not what was asked)."""
+        out = []
+        for node, status in (("driver", "servo_fts: driver"), ("controller", "servo_fts: controller"),
+                             ("eta_monitor", "servo_fts: eta_monitor")):
+            sched = self.last_value(status, "scheduler") if node != "eta_monitor" else "SCHED_OTHER"
+            out.append(f"{node} {self.last_value(status, 'cpu_affinity')}, {sched}")
+        return "; ".join(out)
 
     def last_message(self, name: str) -> str:
         rows = self.diag.get(name, [])
@@ -359,6 +396,12 @@ def main() -> None:
     ap.add_argument("--load-duration", type=float, default=30.0, help="load phase window [s]; 0 skips it")
     ap.add_argument("--busy", type=int, default=1, help="extra CPU-bound processes in the load phase")
     ap.add_argument("--profile", type=Path, help="py-spy each node (first executor) into this directory")
+    ap.add_argument("--cpu-affinity", default="auto",
+                    help="the nodes' cpu_affinity, also applied to the bare processes (default auto, as shipped; "
+                         "none = unpinned)")
+    ap.add_argument("--busy-cpus", default="none",
+                    help="pin the busy processes of the load phase (taskset list or last; default none)")
+    ap.add_argument("--rt-priority", type=int, help="the driver's and controller's rt_priority (default: theirs, 40)")
     ap.add_argument("--out", type=Path, help="also write the Markdown here")
     ap.add_argument("--bare-role", choices=("pub", "sub", "loop_timer", "loop_echo"), help=argparse.SUPPRESS)
     ap.add_argument("--busy-role", action="store_true", help=argparse.SUPPRESS)
@@ -382,8 +425,20 @@ def main() -> None:
         sys.exit(2)
     from ros_harness import allocate_domain_id, ros_env
 
+    from servo_fts.nodes.rt import allowed_cpus, parse_cpu_affinity
+
+    for flag, spec in (("--cpu-affinity", args.cpu_affinity), ("--busy-cpus", args.busy_cpus)):
+        try:
+            parse_cpu_affinity(spec, allowed_cpus())
+        except ValueError as exc:
+            print(f"error: {flag}: {str(exc).partition(': ')[2]}", file=sys.stderr)
+            sys.exit(2)
+    NODE_ARGS.extend(["-p", f"cpu_affinity:={args.cpu_affinity}"])
+    if args.rt_priority is not None:
+        RT_ARGS.extend(["-p", f"rt_priority:={args.rt_priority}"])
     lease = allocate_domain_id()
-    env = ros_env(lease.domain, {"PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"})
+    env = ros_env(lease.domain, {"PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+                                 "BENCH_CPU_AFFINITY": args.cpu_affinity, "BENCH_BUSY_CPUS": args.busy_cpus})
     os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
     log_dir = ROOT / "log"
     log_dir.mkdir(exist_ok=True)
@@ -395,6 +450,7 @@ def main() -> None:
     load_rows: list[str] = []
     prof: dict[str, dict[str, float]] = {}
     loads = [os.getloadavg()[0]]
+    placements: set[str] = set()
     try:
         for ex in executors:
             xenv = {"SERVO_FTS_EXECUTOR": ex}
@@ -425,6 +481,7 @@ def main() -> None:
             loads.append(os.getloadavg()[0])
             rate = lis.steps_rate("servo_fts: controller", t0, t1)
             state = lis.last_message("servo_fts: driver")
+            placements.add(lis.placement())
             try:
                 if args.profile and ex == executors[0]:
                     args.profile.mkdir(parents=True, exist_ok=True)
@@ -493,6 +550,9 @@ def main() -> None:
         f"(every process, bare pair included), 1 kHz, {args.duration:g} s windows "
         f"after {args.warmup:g} s warm-up; load average (1 min) during the run: "
         f"{min(loads):.2f}-{max(loads):.2f}.",
+        "",
+        f"Placement: --cpu-affinity {args.cpu_affinity} (nodes and bare processes), busy processes "
+        f"{args.busy_cpus}; the nodes reported: {' | '.join(sorted(placements)) or '(no node phase)'}.",
         "",
         "CPU in % of one core; in brackets the ratio to the bare subscriber of the same executor, same run.",
         "",

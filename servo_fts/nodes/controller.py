@@ -245,6 +245,7 @@ class ControllerNode(ManagedNode):
                                                 "projection": "keep eta_hat in [0, 1]"})
             v.update({f"{law}.{k}": x for k, x in vals.items()})
         self.declare_rt_priority()
+        self.declare_cpu_affinity()
         if not isinstance(self.reacquire, int) or not 1 <= self.reacquire <= 10000:
             raise ValueError(f"reacquire_samples: must be an integer in [1, 10000], got {self.reacquire!r}")
 
@@ -702,7 +703,7 @@ class ControllerNode(ManagedNode):
             "u_limit": self.config.core.u_limit, "eta_hat": self._last_eta, "last_switch": self.last_switch,
             "feedback_age_s": silent, "gaps": self.sc.ctrl.gaps, **self.c, **self.ages.window(),
             "max_sample_age_s": self.max_age,
-            "scheduler": self.scheduler,
+            "scheduler": self.scheduler, "cpu_affinity": self.cpus,
         }
         statuses = [msgs.status("servo_fts: controller", level, message, values)]
         if self._last_t is not None and self.active:

@@ -224,6 +224,7 @@ class DriverNode(ManagedNode):
             "apply the fault.* values set with it at this time on the joint_states stamp time base (sim time "
             "in lock-step, ROS time in real time); 0 = next period [s]", P.PARAMETER_DOUBLE))
         self.declare_rt_priority()
+        self.declare_cpu_affinity()
         self.params = v
         self.timing_params = TimingParams(**{k: float(x) for k, x in timing.items()})
         self.faults = faults_from(v)  # raises naming the field
@@ -731,7 +732,7 @@ class DriverNode(ManagedNode):
             "command_timeout": self.params["command_timeout"], "command_timeouts": self.command_timeouts,
             "timeout_ticks": self.timeout_ticks, "command_age_s": silent if self._first_cmd else math.nan,
             "estop_latched": int(self.estopped), "unasked_zero_events": self.unasked_zero_events,
-            "scheduler": self.scheduler,
+            "scheduler": self.scheduler, "cpu_affinity": self.cpus,
         }
         for f in FAULT_FIELDS:
             values["fault." + f] = getattr(self.faults, f)

@@ -55,13 +55,13 @@ from servo_fts.core.plant import RPM_PER_RAD_S, PMSParams
 from servo_fts.core.rls import RlsEtaEstimator
 from servo_fts.nodes import msgs, wire
 from servo_fts.nodes.inbox import Inbox, helper_node
-from servo_fts.nodes.params import NamedRefusalNode, declare, declare_dataclass, descriptor
+from servo_fts.nodes.params import LoopProcessMixin, NamedRefusalNode, declare, declare_dataclass, descriptor
 from servo_fts.nodes.runtime import run_node
 
 STATUS_NAME = "servo_fts: eta_monitor"
 
 
-class EtaMonitorNode(NamedRefusalNode):
+class EtaMonitorNode(NamedRefusalNode, LoopProcessMixin):
     def __init__(self, **kwargs: Any):
         super().__init__("eta_monitor", **kwargs)
         D, N, S = ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER, ParameterType.PARAMETER_STRING
@@ -87,6 +87,7 @@ class EtaMonitorNode(NamedRefusalNode):
             "samples each input queues between batches; older ones are dropped and counted [samples], >= 10",
             N, read_only=True))
         self.diag_period = dbl("diagnostics_period_s", 0.5, "period of /diagnostics [s]", 0.05, 60.0)
+        self.declare_cpu_affinity()
         if decimation < 1:
             raise ValueError(f"rls.decimation: must be >= 1 sample, got {decimation}")
         if depth < 10:
@@ -222,7 +223,7 @@ class EtaMonitorNode(NamedRefusalNode):
             "input_age_s": now - det.last_arrival, "samples": self.samples, "dropped_samples": self.dropped,
             "malformed_samples": self.malformed,
             "gaps": det.gaps, "rls_windows": self.rls.windows, "dc_gain_rpm_per_volt": self.rls.dc_gain_rpm_per_volt,
-            "warn_eta": det.config.warn_eta, "error_eta": det.config.error_eta,
+            "warn_eta": det.config.warn_eta, "error_eta": det.config.error_eta, "cpu_affinity": self.cpus,
         }
         st = msgs.status(STATUS_NAME, level, det.message(now), values)
         self.pub_diag.publish(msgs.diagnostic_array(self.get_clock().now().to_msg(), [st]))

@@ -106,11 +106,62 @@ class NamedRefusalMixin:
         return result
 
 
+class LoopProcessMixin:
+    """Where a node of the 1 kHz loop runs: `cpu_affinity` (servo_fts.nodes.rt), real time only.
+
+    Declared by the driver, the controller and eta_monitor; applied to the whole process by the
+    executable (runtime.run_node, bringup), never in-process (a test or a user's own process).
+    """
+
+    cpus = "not set: in-process use"
+    cpu_affinity = "auto"
+
+    def declare_cpu_affinity(self) -> str:
+        from servo_fts.nodes.rt import allowed_cpus, parse_cpu_affinity
+
+        self.cpu_affinity = declare(self, "cpu_affinity", "auto", descriptor(
+            "CPUs the process's threads run on in real time: \"auto\" = \"last\" when they run at SCHED_FIFO, "
+            'else "none"; "last" = the highest CPU the process may use (nodes started alike share it, so '
+            "the loop's wake-ups stay on one core); \"none\" = the scheduler decides; or a taskset list "
+            'such as "1", "2,3", "0-3". Not applied in lock-step',
+            ParameterType.PARAMETER_STRING, read_only=True,
+            additional_constraints='"auto", "last", "none" or CPU numbers this process may use'))
+        parse_cpu_affinity(self.cpu_affinity, allowed_cpus())  # refused at start, naming the parameter
+        return self.cpu_affinity
+
+    def apply_cpu_affinity(self) -> None:
+        """Pin the process (executable only), after its scheduler is set; lock-step is left alone."""
+        from servo_fts.nodes.rt import allowed_cpus, parse_cpu_affinity, runs_fifo, set_affinity
+
+        if not self.runs_in_real_time():
+            # Lock-step runs as fast as its slowest link; one core would only cap it.
+            self.cpus = "not pinned (lock-step: no real-time loop)"
+            return
+        request = parse_cpu_affinity(self.cpu_affinity, allowed_cpus(), runs_fifo())
+        self.cpus = set_affinity(request)
+        if self.cpu_affinity.strip().lower() == "auto":
+            # On the normal scheduler a pinned loop could not move away from a busy process on its core.
+            self.cpus = self.cpus.replace("(not pinned)", "(not pinned: auto, normal scheduler)") if request is None \
+                else f"{self.cpus} (auto: SCHED_FIFO)"
+        if "not applied" in self.cpus:
+            self.get_logger().warning(f"cpu_affinity: {self.cpus}")
+        else:
+            self.get_logger().info(f"cpu_affinity: {self.cpus}")
+
+    def apply_realtime(self) -> None:
+        """Place the executable's process (runtime.run_node, bringup); ManagedNode adds the scheduler."""
+        self.apply_cpu_affinity()
+
+    def runs_in_real_time(self) -> bool:
+        """Tell whether the loop is real time: false for lock-step (a lock-step driver, a node on sim time)."""
+        return not bool(self.get_parameter("use_sim_time").value)
+
+
 class NamedRefusalNode(NamedRefusalMixin, Node):
     """A plain node with the shared parameter handling."""
 
 
-class ManagedNode(NamedRefusalMixin, LifecycleNode):
+class ManagedNode(NamedRefusalMixin, LoopProcessMixin, LifecycleNode):
     """A lifecycle (managed) node with the shared parameter handling, real-time scheduling and shutdown.
 
     Subclasses implement `safe_stop()` (the motor at 0 V) and keep `lifecycle` (the state's name).
@@ -128,24 +179,21 @@ class ManagedNode(NamedRefusalMixin, LifecycleNode):
         return self.rt_priority
 
     def apply_realtime(self) -> None:
-        """Return the executable's process only (runtime.run_node): SCHED_FIFO for its threads (servo_fts.nodes.rt)."""
+        """Return the executable's process only (runtime.run_node): SCHED_FIFO and CPUs for its threads (rt)."""
         from servo_fts.nodes.rt import set_realtime
 
         if not self.runs_in_real_time():
             # Lock-step runs as fast as its slowest link and does not depend on load; SCHED_FIFO
             # would only starve whoever records it (measured: lost bag messages).
             self.scheduler = "SCHED_OTHER (lock-step: no real-time loop)"
-            return
-        self.scheduler = set_realtime(self.rt_priority)
-        if self.rt_priority and not self.scheduler.startswith("SCHED_FIFO"):
-            self.get_logger().warning(f"scheduler: {self.scheduler}")
+        else:
+            self.scheduler = set_realtime(self.rt_priority)
+            if self.rt_priority and not self.scheduler.startswith("SCHED_FIFO"):
+                self.get_logger().warning(f"scheduler: {self.scheduler}")
+        self.apply_cpu_affinity()  # after the scheduler: "auto" follows it
 
     def safe_stop(self) -> None:
         raise NotImplementedError
-
-    def runs_in_real_time(self) -> bool:
-        """Tell whether the loop is real time: false for lock-step (a lock-step driver, a node on sim time)."""
-        return not bool(self.get_parameter("use_sim_time").value)
 
     def on_shutdown(self, state):
         self.safe_stop()
@@ -163,10 +211,16 @@ def descriptor(description: str, ptype: int, low: float | None = None, high: flo
 
 
 def _coerce_override(node: Node, name: str, ptype: int) -> None:
-    """Return an integer in a params file / `:=` override for a DOUBLE parameter becomes a double (30 -> 30.0)."""
+    """Return an integer override of a DOUBLE parameter as a double (30 -> 30.0), of a STRING one as text."""
     ov = node._parameter_overrides.get(name)
     if ov is not None and ptype == ParameterType.PARAMETER_DOUBLE and ov.type_ == Parameter.Type.INTEGER:
         node._parameter_overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(ov.value))
+    elif ov is not None and ptype == ParameterType.PARAMETER_STRING and ov.type_ == Parameter.Type.INTEGER:
+        # `-p cpu_affinity:=1` is YAML's integer 1: the string parameter takes it as "1".
+        node._parameter_overrides[name] = Parameter(name, Parameter.Type.STRING, str(ov.value))
+    elif ov is not None and ptype == ParameterType.PARAMETER_STRING and ov.type_ == Parameter.Type.INTEGER_ARRAY:
+        # `cpu_affinity: [2, 3]` in a params file: the list as taskset writes it.
+        node._parameter_overrides[name] = Parameter(name, Parameter.Type.STRING, ",".join(map(str, ov.value)))
 
 
 def declare(node: Node, name: str, default: Any, desc: ParameterDescriptor) -> Any:

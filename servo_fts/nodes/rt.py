@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Real-time scheduling for the loop's processes (driver, controller), as ros2_control_node does.
+"""Real-time scheduling and CPU placement for the loop's processes, as ros2_control_node does.
 
 A 1 kHz loop on a machine whose cores are busy with other work is late whenever the scheduler
 prefers that work; SCHED_FIFO lets the loop's threads run as soon as they are ready (other work
@@ -23,11 +23,24 @@ samples), and inherited by threads started later (the executor's).
 Needs CAP_SYS_NICE (root, or `rtprio` in /etc/security/limits.conf for a realtime group). Without
 it the node runs on the normal scheduler, says so in its log and on /diagnostics, and relies on
 the loop's own timing checks (docs/ros.md, "Real time under load").
+
+CPU placement (`cpu_affinity`): the 1 kHz exchange wakes a thread in another process four times a
+period. A SCHED_FIFO thread that wakes is placed on a CPU where it can run at once, which beside
+a running loop thread is another core: an inter-processor interrupt and a migration per wake-up
+(on a virtual machine, exits to the hypervisor). On the 2-core VM of issue 13 the three nodes
+took 56-61 % of one core at SCHED_FIFO spread over two cores (~5000 thread migrations a second)
+and 38-41 % on one (bench/bench_cpu.py, docs/ros.md "CPU and executor"). On the normal scheduler
+pinning saves little (43 -> 40 %) and costs timing: a pinned loop cannot move away from a busy
+process on its core (98.2 % of periods on time beside one, 91.8 % with it on the same CPU). So
+"auto" (the default) pins to the highest CPU the process may use when it runs at SCHED_FIFO, and
+leaves it alone otherwise; processes started alike (one launch, one shell, one `taskset`) land on
+the same CPU without talking.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Collection
 from pathlib import Path
 
 
@@ -57,3 +70,110 @@ def set_realtime(priority: int) -> str:
                 pass
         return f"SCHED_OTHER (SCHED_FIFO {priority} not permitted: {exc.strerror}; grant CAP_SYS_NICE or rtprio)"
     return f"SCHED_FIFO {priority}"
+
+
+def parse_cpu_affinity(text: str, allowed: Collection[int], fifo: bool = False) -> frozenset[int] | None:
+    """Return the CPUs `cpu_affinity` names (None: leave the placement to the scheduler).
+
+    "auto": "last" if the process runs at SCHED_FIFO (`fifo`), else "none"; "last": the highest
+    CPU in `allowed` (the process's mask at start, inherited from whoever started it); "none":
+    no pinning; else a `taskset -c` list ("1", "2,3", "0-3,6"), every CPU in `allowed`. Raises
+    ValueError starting with the parameter name.
+    """
+    spec = str(text).strip().lower()
+    if spec == "auto":
+        spec = "last" if fifo else "none"
+    if spec == "none":
+        return None
+    if not allowed:
+        raise ValueError("cpu_affinity: this process may run on no CPU (empty affinity mask)")
+    if spec == "last":
+        return frozenset({max(allowed)})
+    cpus: set[int] = set()
+    for part in spec.split(","):
+        lo, sep, hi = part.strip().partition("-")
+        try:
+            first, last = int(lo), int(hi if sep else lo)
+        except ValueError:
+            raise ValueError(f'cpu_affinity: {text!r} is not "auto", "last", "none" or a CPU list like '
+                             f'"1", "2,3", "0-3"') from None
+        if first < 0 or last < first:
+            raise ValueError(f"cpu_affinity: {part.strip()!r} is not a CPU range (low-high, 0 <= low <= high)")
+        cpus.update(range(first, last + 1))
+    missing = sorted(cpus - set(allowed))
+    if missing:
+        raise ValueError(f"cpu_affinity: CPU {format_cpus(missing)} not available to this process "
+                         f"(it may use {format_cpus(allowed)})")
+    return frozenset(cpus)
+
+
+def format_cpus(cpus: Collection[int]) -> str:
+    """Return CPUs as taskset writes them: [0, 1, 2, 5] -> "0-2,5"."""
+    out: list[str] = []
+    for cpu in sorted(cpus):
+        if out and cpu == out[-1][1] + 1:
+            out[-1] = (out[-1][0], cpu)
+        else:
+            out.append((cpu, cpu))
+    return ",".join(str(a) if a == b else f"{a}-{b}" for a, b in out)
+
+
+def set_affinity(cpus: frozenset[int] | None) -> str:
+    """Pin every thread of this process to `cpus` (None: leave it); return what is in force.
+
+    Threads started later (the executor's) inherit the mask of the thread that starts them.
+    E.g. "CPU 1", "CPUs 0-1 (not pinned)", "CPUs 0-1 (CPU 3 not applied: Invalid argument)".
+    """
+    if cpus is not None:
+        try:
+            for tid in _threads():
+                try:
+                    os.sched_setaffinity(tid, cpus)
+                except ProcessLookupError:
+                    continue  # a thread that ended meanwhile
+        except OSError as exc:
+            for tid in _threads():  # all or nothing, as for the scheduler
+                try:
+                    os.sched_setaffinity(tid, _allowed_at_start)
+                except OSError:
+                    pass
+            return f"{_in_force()} (CPU {format_cpus(cpus)} not applied: {exc.strerror})"
+    return f"{_in_force()} (not pinned)" if cpus is None else _in_force()
+
+
+def _in_force() -> str:
+    now = os.sched_getaffinity(0)
+    return f"CPU {format_cpus(now)}" if len(now) == 1 else f"CPUs {format_cpus(now)}"
+
+
+def thread_affinities() -> dict[int, frozenset[int]]:
+    """Return the CPU mask of each thread of this process (what /proc says is in force)."""
+    out = {}
+    for tid in _threads():
+        try:
+            out[tid] = frozenset(os.sched_getaffinity(tid))
+        except ProcessLookupError:
+            continue
+    return out
+
+
+def _threads() -> list[int]:
+    try:
+        return [int(t.name) for t in Path("/proc/self/task").iterdir()]
+    except OSError:
+        return [0]
+
+
+# The mask this process was started with: what "last" picks from and what a failed pinning restores.
+_allowed_at_start: frozenset[int] = frozenset(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
+    else frozenset({0})
+
+
+def runs_fifo() -> bool:
+    """Tell whether this thread (so the process, set_realtime sets all) runs at SCHED_FIFO."""
+    return hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) == os.SCHED_FIFO
+
+
+def allowed_cpus() -> frozenset[int]:
+    """Return the CPUs this process was allowed at start (its inherited mask)."""
+    return _allowed_at_start
