@@ -60,6 +60,9 @@ def test_cpu_lists_are_read_as_taskset_writes_them():
     assert parse_cpu_affinity("1", {0, 1}) == {1}
     assert parse_cpu_affinity("0-2,5", set(range(8))) == {0, 1, 2, 5}
     assert parse_cpu_affinity("3,3,2-3", set(range(4))) == {2, 3}
+    assert parse_cpu_affinity("1,3", {0, 1, 3}) == {1, 3}
+    with pytest.raises(ValueError, match="CPU 2 not available"):
+        parse_cpu_affinity("1-3", {0, 1, 3})  # a hole in the mask
     assert format_cpus([5, 0, 1, 2, 7, 8]) == "0-2,5,7-8"
     assert format_cpus([4]) == "4"
 
@@ -67,6 +70,9 @@ def test_cpu_lists_are_read_as_taskset_writes_them():
 @pytest.mark.parametrize(("spec", "reason"), [
     ("2", "cpu_affinity: CPU 2 not available to this process (it may use 0-1)"),
     ("0-3", "cpu_affinity: CPU 2-3 not available to this process (it may use 0-1)"),
+    ("0-999999999999", "cpu_affinity: CPU 2-999999999999 not available"),  # refused without expanding it
+    ("5,1-7", "cpu_affinity: CPU 2-7 not available"),
+    ("9,4", "cpu_affinity: CPU 4,9 not available"),
     ("fast", "cpu_affinity: 'fast' is not \"auto\", \"last\", \"none\" or a CPU list"),
     ("", "cpu_affinity: '' is not \"auto\""),
     ("1,", "cpu_affinity: '1,' is not \"auto\""),

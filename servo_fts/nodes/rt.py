@@ -89,7 +89,9 @@ def parse_cpu_affinity(text: str, allowed: Collection[int], fifo: bool = False) 
         raise ValueError("cpu_affinity: this process may run on no CPU (empty affinity mask)")
     if spec == "last":
         return frozenset({max(allowed)})
+    top = max(allowed)
     cpus: set[int] = set()
+    beyond: list[tuple[int, int]] = []  # never expanded: "0-999999999" must not build a billion-entry set
     for part in spec.split(","):
         lo, sep, hi = part.strip().partition("-")
         try:
@@ -99,10 +101,19 @@ def parse_cpu_affinity(text: str, allowed: Collection[int], fifo: bool = False) 
                              f'"1", "2,3", "0-3"') from None
         if first < 0 or last < first:
             raise ValueError(f"cpu_affinity: {part.strip()!r} is not a CPU range (low-high, 0 <= low <= high)")
-        cpus.update(range(first, last + 1))
-    missing = sorted(cpus - set(allowed))
+        if last > top:
+            beyond.append((max(first, top + 1), last))
+        cpus.update(range(first, min(last, top) + 1))
+    missing = [format_cpus(sorted(cpus - set(allowed)))] if cpus - set(allowed) else []
+    merged: list[list[int]] = []
+    for a, b in sorted(beyond):
+        if merged and a <= merged[-1][1] + 1:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    missing += [str(a) if a == b else f"{a}-{b}" for a, b in merged]
     if missing:
-        raise ValueError(f"cpu_affinity: CPU {format_cpus(missing)} not available to this process "
+        raise ValueError(f"cpu_affinity: CPU {','.join(missing)} not available to this process "
                          f"(it may use {format_cpus(allowed)})")
     return frozenset(cpus)
 
