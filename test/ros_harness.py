@@ -381,6 +381,14 @@ class RosHarness:
         if errors:
             raise errors[0]
 
+    def start_emulator(self, link: Path) -> NodeProcess:
+        """Start the bridge emulator (the rig's firmware on the core plant) on a pty at `link`, raised."""
+        emu = NodeProcess(raised([sys.executable, "-m", "servo_fts.hw.emulator", "--link", str(link)]),
+                          {**self.env, "PYTHONPATH": str(ROOT)}, self.log_dir / "emulator.log")
+        self.procs.append(emu)
+        self.client.wait_for(lambda: link.exists(), 20, "the emulator's pty link", procs=[emu])
+        return emu
+
     def logs(self) -> str:
         return "\n".join(f"--- {p.log_path.name}\n{p.output()[-2000:]}" for p in self.procs)
 

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from ros_harness import INSTALL_LIB, ROOT, NodeProcess, RosHarness, raised, speed_rpm, statuses, values
+from ros_harness import INSTALL_LIB, ROOT, NodeProcess, RosHarness, speed_rpm, statuses, values
 from sensor_msgs.msg import JointState
 
 from servo_fts.nodes.rt import format_cpus, parse_cpu_affinity
@@ -158,6 +158,11 @@ def assert_threads_on(procs: dict[str, NodeProcess], want: dict[str, str]) -> No
         assert not off, f"{name}: threads not on CPU {cpus}: {off} of {masks}"
 
 
+def watch(h) -> tuple:
+    """Subscribe the speed and /diagnostics (before the nodes start, so nothing is missed)."""
+    return h.client.subscribe("/joint_states", JointState), h.client.subscribe("/diagnostics", DiagnosticArray)
+
+
 def near(js, rpm: float, n: int = 100, tol: float = 20.0) -> bool:
     last = [speed_rpm(m) for m in js.messages()[-n:]]
     return len(last) == n and abs(sum(last) / n - rpm) < tol
@@ -168,8 +173,7 @@ def near(js, rpm: float, n: int = 100, tol: float = 20.0) -> bool:
 def test_real_time_sim_nodes_at_sched_fifo_share_the_last_cpu_and_the_loop_runs(tmp_path):
     """The default: driver and controller at SCHED_FIFO on the last CPU; eta_monitor (normal scheduler) free."""
     with RosHarness(tmp_path) as h:
-        js = h.client.subscribe("/joint_states", JointState)
-        diag = h.client.subscribe("/diagnostics", DiagnosticArray)
+        js, diag = watch(h)
         procs = {"driver": h.start("driver", {"diagnostics_period_s": 0.2}),
                  "controller": h.start("controller", {"controller_type": "pi", "setpoint_rpm": 800.0}),
                  "eta_monitor": h.start("eta_monitor")}
@@ -185,8 +189,7 @@ def test_real_time_sim_nodes_at_sched_fifo_share_the_last_cpu_and_the_loop_runs(
 def test_real_time_nodes_on_the_normal_scheduler_are_not_pinned_by_auto(tmp_path):
     """rt_priority 0 (as for a user without rtprio): a pinned loop could not leave a busy core."""
     with RosHarness(tmp_path) as h:
-        js = h.client.subscribe("/joint_states", JointState)
-        diag = h.client.subscribe("/diagnostics", DiagnosticArray)
+        js, diag = watch(h)
         procs = {"driver": h.start("driver", {"diagnostics_period_s": 0.2, "rt_priority": 0}),
                  "controller": h.start("controller", {"controller_type": "pi", "setpoint_rpm": 800.0,
                                                       "rt_priority": 0})}
@@ -202,12 +205,8 @@ def test_real_time_nodes_on_the_normal_scheduler_are_not_pinned_by_auto(tmp_path
 def test_real_time_serial_driver_is_pinned_like_the_sim_one(tmp_path):
     link = tmp_path / "pms_bridge"
     with RosHarness(tmp_path) as h:
-        emu = NodeProcess(raised([sys.executable, "-m", "servo_fts.hw.emulator", "--link", str(link)]),
-                          {**h.env, "PYTHONPATH": str(ROOT)}, tmp_path / "emulator.log")
-        h.procs.append(emu)
-        h.client.wait_for(lambda: link.exists(), 20, "the emulator's pty link", procs=[emu])
-        js = h.client.subscribe("/joint_states", JointState)
-        diag = h.client.subscribe("/diagnostics", DiagnosticArray)
+        emu = h.start_emulator(link)
+        js, diag = watch(h)
         procs = {"driver": h.start("driver", {"backend": "serial", "serial.port": str(link),
                                               "diagnostics_period_s": 0.2, "autostart": True}),
                  "controller": h.start("controller", {"controller_type": "pi", "setpoint_rpm": 800.0})}
@@ -231,8 +230,7 @@ def test_real_time_serial_driver_is_pinned_like_the_sim_one(tmp_path):
 @needs_two_cpus
 def test_lockstep_nodes_are_left_where_the_scheduler_puts_them(tmp_path):
     with RosHarness(tmp_path) as h:
-        js = h.client.subscribe("/joint_states", JointState)
-        diag = h.client.subscribe("/diagnostics", DiagnosticArray)
+        js, diag = watch(h)
         procs = {"driver": h.start("driver", {"lockstep": True, "diagnostics_period_s": 0.2,
                                               "cpu_affinity": "last"}),
                  "controller": h.start("controller", {"controller_type": "pi", "setpoint_rpm": 800.0,
@@ -248,8 +246,7 @@ def test_explicit_cpus_last_none_and_a_mask_inherited_from_taskset(tmp_path):
     """`cpu_affinity:=0` (YAML's integer 0, taken as "0"), `last`, `none`, and auto inside `taskset -c 0`."""
     first = min(ALLOWED)
     with RosHarness(tmp_path) as h:
-        js = h.client.subscribe("/joint_states", JointState)
-        diag = h.client.subscribe("/diagnostics", DiagnosticArray)
+        js, diag = watch(h)
         ctrl = NodeProcess(["taskset", "-c", str(first), *h.command("controller"), "--ros-args", "-p",
                             "controller_type:=pi", "-p", "setpoint_rpm:=800.0"], h.env, tmp_path / "controller.log")
         h.procs.append(ctrl)
@@ -284,8 +281,7 @@ def test_a_cpu_the_process_may_not_use_stops_the_start_with_the_reason(tmp_path,
 @needs_fifo
 def test_bringup_pins_its_one_process_once_the_driver_made_it_sched_fifo(tmp_path):
     with RosHarness(tmp_path) as h:
-        js = h.client.subscribe("/joint_states", JointState)
-        diag = h.client.subscribe("/diagnostics", DiagnosticArray)
+        js, diag = watch(h)
         p = NodeProcess([str(INSTALL_LIB / "bringup"), "sim", "law:=pi", "setpoint_rpm:=800.0"], h.env,
                         tmp_path / "bringup.log")
         h.procs.append(p)

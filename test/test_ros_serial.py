@@ -16,11 +16,10 @@
 bridge_emulator (the core plant) and the controller node, as separate processes.
 """
 
-import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-from ros_harness import ROOT, NodeProcess, RosHarness, level, raised, speed_rpm, statuses, values
+from ros_harness import RosHarness, level, speed_rpm, statuses, values
 from sensor_msgs.msg import JointState
 
 from servo_fts.nodes.msgs import ERROR, OK
@@ -32,10 +31,7 @@ DRIVER = "servo_fts: driver"
 def test_closed_loop_over_the_serial_backend_and_link_loss_is_reported(tmp_path):
     link = tmp_path / "pms_bridge"
     with RosHarness(tmp_path) as h:
-        emu = NodeProcess(raised([sys.executable, "-m", "servo_fts.hw.emulator", "--link", str(link)]),
-                          {**h.env, "PYTHONPATH": str(ROOT)}, tmp_path / "emulator.log")
-        h.procs.append(emu)
-        h.client.wait_for(lambda: link.exists(), 20, "the emulator's pty link", procs=[emu])
+        emu = h.start_emulator(link)
         # autostart is false for serial: asked for explicitly here, as a user starting a run would.
         procs = [h.start("driver", {"backend": "serial", "serial.port": str(link), "diagnostics_period_s": 0.2,
                                     "autostart": True}),
