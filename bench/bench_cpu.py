@@ -91,7 +91,7 @@ def bare_main(role: str) -> None:
 
     runtime.init([sys.argv[0]])
     node = rclpy.create_node(f"bare_{role}")
-    _place_like_the_nodes()
+    _place("BENCH_CPU_AFFINITY", "auto")  # as the nodes place theirs, so the ratios compare like with like
     if role == "pub":
         pub = node.create_publisher(Float64, "bare", 10)
         msg = Float64()
@@ -153,20 +153,16 @@ def _bare_loop(node, role: str) -> None:
         node.create_subscription(JointState, "bare_js", echo, msgs.CONTROL_QOS)
 
 
-def _place_like_the_nodes() -> None:
-    """Pin this bare process as the nodes pin theirs (`--cpu-affinity`), so the ratios compare like with like."""
+def _place(variable: str, default: str) -> None:
+    """Pin this process by the rule the nodes follow (servo_fts.nodes.rt), from --cpu-affinity / --busy-cpus."""
     from servo_fts.nodes.rt import allowed_cpus, parse_cpu_affinity, runs_fifo, set_affinity
 
-    set_affinity(parse_cpu_affinity(os.environ.get("BENCH_CPU_AFFINITY", "auto"), allowed_cpus(), runs_fifo()))
+    set_affinity(parse_cpu_affinity(os.environ.get(variable, default), allowed_cpus(), runs_fifo()))
 
 
 def busy_main() -> None:
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
-    spec = os.environ.get("BENCH_BUSY_CPUS", "none")
-    if spec != "none":
-        from servo_fts.nodes.rt import allowed_cpus, parse_cpu_affinity, set_affinity
-
-        set_affinity(parse_cpu_affinity(spec, allowed_cpus()))
+    _place("BENCH_BUSY_CPUS", "none")
     x = 0
     while True:
         x = (x * 1103515245 + 12345) & 0xFFFFFFFF
@@ -319,8 +315,8 @@ class Listener:
         out = []
         for node, status in (("driver", "servo_fts: driver"), ("controller", "servo_fts: controller"),
                              ("eta_monitor", "servo_fts: eta_monitor")):
-            sched = self.last_value(status, "scheduler") if node != "eta_monitor" else "SCHED_OTHER"
-            out.append(f"{node} {self.last_value(status, 'cpu_affinity')}, {sched}")
+            sched = "" if node == "eta_monitor" else f", {self.last_value(status, 'scheduler')}"  # it has none
+            out.append(f"{node} {self.last_value(status, 'cpu_affinity')}{sched}")
         return "; ".join(out)
 
     def last_message(self, name: str) -> str:
